@@ -125,16 +125,17 @@ def _min(x) -> float:
     return float(np.min(np.asarray(x, float)))
 
 
-def _condition(name: str, value: float, bound: float, strict: bool) -> dict:
+def _condition(name: str, gain: str, value: float, bound: float, strict: bool) -> dict:
     value, bound = float(value), float(bound)
     ok = (value > bound) if strict else (value >= bound)
-    return dict(name=name, value=value, bound=bound if math.isfinite(bound) else None,
+    return dict(name=name, gain=gain, value=value, bound=bound if math.isfinite(bound) else None,
                 relation=">" if strict else ">=", satisfied=bool(ok and math.isfinite(bound)))
 
 
 def theorem_conditions(controller, *, lambda_min, lambda_d, stack_size, m1, z_bound) -> list[dict]:
-    """The gain conditions of ``controller``'s theorem, each ``{name, value, bound, relation,
-    satisfied}`` (empty for a law that is not one of the paper's). ``z_bound``: the ``|z(0)|``
+    """The gain conditions of ``controller``'s theorem, each ``{name, gain, value, bound, relation,
+    satisfied}`` (``gain``: the law's gain it constrains; ``bound`` ``None`` when no finite value
+    satisfies it; empty for a law that is not one of the paper's). ``z_bound``: the ``|z(0)|``
     bound the output-feedback conditions are evaluated at."""
     theorem = getattr(controller, "theorem", None)
     if theorem is None:
@@ -143,8 +144,8 @@ def theorem_conditions(controller, *, lambda_min, lambda_d, stack_size, m1, z_bo
     kn2_low = kn02_lower_bound(k_theta=k_theta, lambda_min=lambda_min)
     if theorem == "thm1":
         kn1_low = kn01_lower_bound(alpha=controller.alpha, kp=controller.kp, kr=controller.kr)
-        return [_condition("kn01", _min(controller.kn1), kn1_low, strict=True),
-                _condition("kn02", _min(controller.kn2), kn2_low, strict=True)]
+        return [_condition("kn01", "kn1", _min(controller.kn1), kn1_low, strict=True),
+                _condition("kn02", "kn2", _min(controller.kn2), kn2_low, strict=True)]
     composite = theorem == "thm3"
     alphas = (controller.alpha1, controller.alpha2, controller.alpha3)
     if math.isfinite(kn2_low) and z_bound is not None and math.isfinite(z_bound) and m1 > 0:
@@ -156,8 +157,8 @@ def theorem_conditions(controller, *, lambda_min, lambda_d, stack_size, m1, z_bo
     else:  # (kn02) cannot hold, or no |z(0)| bound: no finite requirement
         k_need = ks_need = math.inf
     names = ("compGains0", "compGains") if composite else ("gradGains0", "gradGains")
-    return [_condition(names[0], _min(controller.k), k_need, strict=False),
-            _condition(names[1], _min(controller.ks), ks_need, strict=False)]
+    return [_condition(names[0], "k", _min(controller.k), k_need, strict=False),
+            _condition(names[1], "ks", _min(controller.ks), ks_need, strict=False)]
 
 
 def ofb_z_bound(e0_max: float, alpha1) -> float:

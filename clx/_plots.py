@@ -1,24 +1,34 @@
-"""Plots of a results folder (matplotlib, Agg backend): written by ``merge_results`` into
-``DIR/plots/``, or again from a finished folder with ``write_plots_from_folder``."""
+"""Every figure clx draws (matplotlib ``Figure`` objects, no pyplot state: the caller's backend is
+left alone).
+
+- A results folder's own plots, ``write_plots(out, table, timeseries, config)``, written into
+  ``DIR/plots/`` when the run's chunks are merged.
+- The report's figures (``batch_rates``, ``batch_envelopes``, ``stack_floor``, ``semiglobal_map``),
+  drawn from numbers ``clx._report_analysis`` prepared.
+
+Nothing here imports the runner: the pooled sweep envelopes read the store's histograms with
+``clx._experiment.histograms.histogram_quantiles`` (a numpy leaf).
+"""
 
 from __future__ import annotations
 
+import math
 import os
 import pathlib
 
 import numpy as np
+from matplotlib.figure import Figure
+
+from . import _verdicts as V
+from ._experiment.histograms import histogram_quantiles
 
 PLOT_FILES = ("rates.png", "envelope_e.png", "envelope_theta_tilde.png", "envelope_y.png", "final_error.png")
 SWEEP_PLOT = "success_map.png"
 
 
-def _plt():
-    import matplotlib
-
-    matplotlib.use("Agg", force=True)
-    import matplotlib.pyplot as plt
-
-    return plt
+def _subplots(*args, **kwargs):
+    fig = Figure(figsize=kwargs.pop("figsize", None))
+    return fig, fig.subplots(*args, **kwargs)
 
 
 def _save(fig, path: pathlib.Path) -> None:
@@ -47,8 +57,7 @@ def _hist(ax, values, label, color="C0"):
 
 
 def rate_histograms(table, path, title=""):
-    plt = _plt()
-    fig, axes = plt.subplots(2, 2, figsize=(9, 6.5))
+    fig, axes = _subplots(2, 2, figsize=(9, 6.5))
     for ax, (col, label) in zip(axes.flat, [("rate_e", "fitted rate of |e| (1/s)"),
                                             ("rate_theta", "fitted rate of |theta_tilde| (1/s)"),
                                             ("rate_y", "fitted rate of |y| (1/s)"),
@@ -56,18 +65,14 @@ def rate_histograms(table, path, title=""):
         _hist(ax, table[col], label)
     fig.suptitle(f"{title}: exponential rates over {len(table)} samples")
     _save(fig, path)
-    plt.close(fig)
 
 
 def envelope(ds, var, path, label, title=""):
-    plt = _plt()
-    fig, ax = plt.subplots(figsize=(7.5, 4.5))
+    fig, ax = _subplots(figsize=(7.5, 4.5))
     q = ds[var]
     t = ds["time"].values
     if "grid_point" in q.dims:
         # pooled over the sweep: quantiles of the summed histograms
-        from ._montecarlo import histogram_quantiles
-
         lo, hi = ds.attrs["hist_range_log10"]
         pooled = histogram_quantiles(ds[f"{var}_hist"].sum("grid_point").values, lo, hi)
         bands = {float(qq): pooled[i] for i, qq in enumerate(ds["quantile"].values)}
@@ -86,24 +91,20 @@ def envelope(ds, var, path, label, title=""):
     ax.legend(fontsize=7, ncol=2)
     ax.set_title(f"{title}: {label} over samples")
     _save(fig, path)
-    plt.close(fig)
 
 
 def final_errors(table, path, title=""):
-    plt = _plt()
-    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    fig, axes = _subplots(1, 2, figsize=(10, 4))
     for ax, (col, label) in zip(axes, [("e_final", "log10 |e(t1)|"), ("theta_tilde_final", "log10 |theta_tilde(t1)|")]):
         v = _finite(table[col])
         _hist(ax, np.log10(v[v > 0]), label, color="C1")
     fig.suptitle(f"{title}: final errors (runs with status ok)")
     _save(fig, path)
-    plt.close(fig)
 
 
-def success_map(table, config, path, title=""):
-    """Success fraction over the swept axes: a line for one axis, a heat map for two (further
-    axes are averaged over)."""
-    plt = _plt()
+def threshold_success_map(table, config, path, title=""):
+    """Fraction of runs meeting the config's ``success`` thresholds (the ``success`` column) over
+    the swept axes: a line for one axis, a heat map for two (further axes are averaged over)."""
     axes = config.grid_axes()
     shape = config.grid_shape
     frac = np.zeros(int(np.prod(shape)))
@@ -117,7 +118,7 @@ def success_map(table, config, path, title=""):
             return [float(v) for v in vals], True
         return [str(np.round(v, 4).tolist()) for v in vals], False
 
-    fig, ax = plt.subplots(figsize=(7, 4.8))
+    fig, ax = _subplots(figsize=(7, 4.8))
     if len(axes) == 1:
         (path0, s0), = axes
         x, numeric = ticks(s0)
@@ -150,7 +151,6 @@ def success_map(table, config, path, title=""):
             ax.set_title("averaged over " + ", ".join(p for p, _ in axes[2:]), fontsize=8)
     fig.suptitle(f"{title}: success fraction ({config.n_samples} samples per point)")
     _save(fig, path)
-    plt.close(fig)
 
 
 def write_plots(out, table, timeseries, config) -> list[pathlib.Path]:
@@ -165,19 +165,117 @@ def write_plots(out, table, timeseries, config) -> list[pathlib.Path]:
     final_errors(table, plots / "final_error.png", title)
     written = [plots / f for f in PLOT_FILES]
     if config.n_grid > 1:
-        success_map(table, config, plots / SWEEP_PLOT, title)
+        threshold_success_map(table, config, plots / SWEEP_PLOT, title)
         written.append(plots / SWEEP_PLOT)
     return written
 
 
-def write_plots_from_folder(out) -> list[pathlib.Path]:
-    import xarray as xr
+# ---- the report's figures ----------------------------------------------------------------------
 
-    from ._config import load_config
-    from ._montecarlo import read_summary
 
-    out = pathlib.Path(out)
-    config = load_config(out / "config.yaml")
-    table = read_summary(out)
-    with xr.open_dataset(out / "timeseries.nc", engine="h5netcdf") as ds:
-        return write_plots(out, table, ds.load(), config)
+def batch_rates(batches, path: pathlib.Path, title: str) -> str:
+    """Histograms of the rates and of the final parameter error; ``batches``: ``(label, ok_rows)``."""
+    fig, axes = _subplots(1, 4, figsize=(15, 3.4))
+    for label, ok in batches:
+        for ax, col in zip(axes[:3], ("rate_e", "rate_theta", "certified_rate")):
+            v = _finite(ok[col])
+            if v.size:
+                ax.hist(v, bins=40, histtype="step", label=label)
+        v = np.log10(ok["theta_rel"].to_numpy(float).clip(1e-16))
+        axes[3].hist(v[np.isfinite(v)], bins=40, histtype="step", label=label)
+    for ax, t in zip(axes, ("fitted rate of |e| (1/s)", "fitted rate of |theta_tilde| (1/s)",
+                            "certified rate c (bound with kappa)", "log10 |theta_tilde(t1)| / |theta|")):
+        ax.set_title(t, fontsize=9)
+        ax.set_ylabel("runs")
+    for ax in axes[:3]:
+        ax.axvline(0, color="k", lw=0.7)
+    axes[3].axvline(math.log10(V.ZERO_TOL), color="g", lw=0.7, ls="--")
+    axes[3].axvline(math.log10(V.FLOOR_TOL), color="r", lw=0.7, ls="--")
+    axes[0].legend(fontsize=7)
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    return path.name
+
+
+def batch_envelopes(batches, path: pathlib.Path, title: str) -> str | None:
+    """Median and 5-95 % bands of ``|e|``, ``|theta_tilde|``, ``|y|``; ``batches``: ``(label,
+    timeseries)`` (the first grid point of a sweep); ``None`` when no batch has a time series."""
+    with_ts = [(label, ds) for label, ds in batches if ds is not None]
+    if not with_ts:
+        return None
+    fig, axes = _subplots(1, 3, figsize=(14, 3.4))
+    for label, ds in with_ts:
+        if "grid_point" in ds.dims:
+            ds = ds.isel(grid_point=0)
+        t = np.asarray(ds["time"], float)
+        for ax, var in zip(axes, ("e_norm", "theta_tilde_norm", "y_norm")):
+            med = np.asarray(ds[var].sel(quantile=0.5), float)
+            lo = np.asarray(ds[var].sel(quantile=0.05), float)
+            hi = np.asarray(ds[var].sel(quantile=0.95), float)
+            (line,) = ax.semilogy(t, med, label=label)
+            ax.fill_between(t, lo, hi, color=line.get_color(), alpha=0.15)
+    for ax, var in zip(axes, ("|e|", "|theta_tilde|", "|y| (or |v|)")):
+        ax.set_title(f"{var}: median, 5-95 % band", fontsize=9)
+        ax.set_xlabel("t (s)")
+    axes[0].legend(fontsize=7)
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    return path.name
+
+
+def stack_floor(path: pathlib.Path, placement, k_theta_curves, by_radius, medians) -> str:
+    """The floor against placement, ``k_theta`` and ``|e(0)|``, and fixed against refreshed stack.
+    ``placement``: ``(label, theta_rel of ok runs)``; ``k_theta_curves``: ``(k_theta values, median,
+    5 %, 95 %)``; ``by_radius``: ``(label, e0, theta_rel)``; ``medians``: ``(label, time, median
+    |theta_tilde|)``."""
+    fig, axes = _subplots(1, 4, figsize=(16, 3.6))
+    ax = axes[0]
+    for i, (_, v) in enumerate(placement):
+        v = _finite(v)
+        v = v[v > 0]
+        if v.size:
+            ax.boxplot(np.log10(v), positions=[i], widths=0.6)
+    ax.set_xticks(range(len(placement)), [label for label, _ in placement], fontsize=7, rotation=20)
+    ax.set_title("log10 |theta_tilde(t1)|/|theta| by placement", fontsize=9)
+    ax = axes[1]
+    for x, med, lo, hi in k_theta_curves:
+        ax.loglog(x, med, "o-", label="median")
+        ax.fill_between(x, lo, hi, alpha=0.2)
+    ax.set_xlabel("k_theta")
+    ax.set_title("|theta_tilde(t1)|/|theta| against k_theta", fontsize=9)
+    ax = axes[2]
+    for label, e0, rel in by_radius:
+        ax.semilogy(e0, rel, ".", ms=3, alpha=0.5, label=label)
+    ax.set_xlabel("|e(0)| (rad)")
+    ax.set_title("|theta_tilde(t1)|/|theta| against |e(0)|", fontsize=9)
+    ax = axes[3]
+    for label, t, med in medians:
+        ax.semilogy(t, med, label=label)
+    ax.set_xlabel("t (s)")
+    ax.set_title("median |theta_tilde|: fixed vs refreshed", fontsize=9)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    return path.name
+
+
+def semiglobal_map(success, gain_labels, radius_labels, gain_name, path: pathlib.Path, title: str) -> str:
+    """Heat map of the semi-global success fraction, rows ``|e(0)|`` bins, columns gains."""
+    success = np.asarray(success, float)
+    fig, ax = _subplots(figsize=(5, 3.6))
+    im = ax.imshow(success, origin="lower", aspect="auto", vmin=0, vmax=1, cmap="RdYlGn")
+    ax.set_xticks(range(len(gain_labels)), gain_labels)
+    ax.set_yticks(range(len(radius_labels)), radius_labels)
+    ax.set_xlabel(str(gain_name))
+    ax.set_ylabel("|e(0)| bin (rad)")
+    for i in range(success.shape[0]):
+        for j in range(success.shape[1]):
+            if np.isfinite(success[i, j]):
+                ax.text(j, i, f"{100 * success[i, j]:.0f}", ha="center", va="center", fontsize=7)
+    fig.colorbar(im, ax=ax, label="success fraction")
+    ax.set_title(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    return path.name

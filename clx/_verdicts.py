@@ -90,9 +90,10 @@ def _stall_summary(stalled):
     return stalled
 
 
-def success_mask(df: pd.DataFrame) -> pd.Series:
-    """Semi-global success: ok, tracking error reduced to ``max(1e-2 |e(0)|, 1e-4)`` with a
-    decreasing trend (``rate_e > 0``)."""
+def semiglobal_success_mask(df: pd.DataFrame) -> pd.Series:
+    """The semi-global claim's per-run success (``SEMIGLOBAL_CRITERION``): ok, tracking error
+    reduced to ``max(1e-2 |e(0)|, 1e-4)`` with a decreasing trend (``rate_e > 0``). Not the
+    ``success`` column of ``summary.parquet``, which is the config's absolute thresholds."""
     ok = _status(df) == "ok"
     e_tol = np.maximum(ASYMPTOTIC_REDUCTION * df["e0"], E_ABS_TOL)
     return ok & (df["e_final"] <= e_tol) & (df["rate_e"] > 0)

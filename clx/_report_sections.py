@@ -1,0 +1,189 @@
+"""The report's sections on the theorems, the semi-global regions, the baselines and the bound
+check (the stack sections are ``clx._report_stack``): numbers from ``clx._report_analysis``,
+verdicts from ``clx._verdicts``, figures from ``clx._plots``, written as Markdown."""
+
+from __future__ import annotations
+
+import datetime
+
+import numpy as np
+import pandas as pd
+
+from . import _plots as P
+from . import _verdicts as V
+from ._report_analysis import (
+    MIN_BIN,
+    batch_stats,
+    ok_rows,
+    percentile,
+    same_batch,
+    semiglobal_table,
+    theorem_batch,
+)
+from ._report_text import CLAIMS, SEMIGLOBAL_PAPER, Writer, conditions_text, fmt, md_table, pct
+
+
+def header(rep: Writer):
+    rep.w("# clx: verdicts on the paper's claims", "")
+    rep.w(f"Generated {datetime.datetime.now().astimezone().isoformat(timespec='seconds')} by `clx report` "
+          f"from {len(rep.folders)} results folders. Every criterion below is fixed in `clx/_verdicts.py` and "
+          "was written before any of these runs; the thresholds are "
+          f"`HOLD_FRACTION = {V.HOLD_FRACTION}`, `FAIL_FRACTION = {V.FAIL_FRACTION}`, `ZERO_TOL = {V.ZERO_TOL}`, "
+          f"`FLOOR_TOL = {V.FLOOR_TOL}`, `STALL_RATIO = {V.STALL_RATIO}`, "
+          f"`ASYMPTOTIC_REDUCTION = {V.ASYMPTOTIC_REDUCTION}`.", "")
+    rows = []
+    for f in rep.folders:
+        m = f.manifest
+        dev = (m.get("device") or {}).get("jax_backend", "-")
+        rt = m.get("all_chunks", {}).get("wall_s")
+        rows.append([f"`{rep.rel(f.path)}`", f.experiment, f.label, f.controller, len(f.df), f.config.get("seed"),
+                     fmt(f.t1), dev, fmt(rt, ".0f"), (m.get("git_commit") or "-")[:8]])
+    rep.w("## Results folders", "", md_table(["folder", "experiment", "label", "controller", "runs", "seed", "t1 (s)",
+                                              "backend", "run s", "commit"], rows), "")
+    rep.summary_at = len(rep.lines)
+
+
+def _rates_figure(rep: Writer, folders, name: str, title: str) -> str:
+    return P.batch_rates([(f.label, ok_rows(f.df)) for f in folders], rep.figdir / name, title)
+
+
+def _envelopes_figure(rep: Writer, folders, name: str, title: str) -> str | None:
+    return P.batch_envelopes([(f.label, f.ts) for f in folders], rep.figdir / name, title)
+
+
+def theorem(rep: Writer, key: str):
+    spec = CLAIMS[key]
+    rep.w(f"## {spec['title']}", "", f"**Paper.** {spec['paper']}", "")
+    crit = V.EXPONENTIAL_CRITERION if spec["kind"] == "exponential" else V.ASYMPTOTIC_CRITERION
+    rep.w(f"**Criterion.** {crit}", "", f"{V.COMBINE_RULE}", "")
+    folders = rep.by("rates", key)
+    if not folders:
+        rep.w("**Evidence.** No results folder for this claim.", "")
+        rep.verdict(spec["title"], V.Verdict(key, V.INCONCLUSIVE, "no results folder for this claim", crit))
+        return
+    batches = [theorem_batch(f, spec["kind"]) for f in folders]
+    cond_lines = [f"- `{b.folder.label}`: gains {'satisfy' if b.conditions.satisfied else 'do not satisfy'} the "
+                  f"conditions: {conditions_text(b.conditions)}." for b in batches]
+    rows = []
+    for b in batches:
+        s, v = b.stats, b.verdict
+        rows.append([b.folder.label, s["n"], pct(s["ok"]), pct(s["diverged"]), pct(s["max_steps"]), fmt(s["rate_e"]),
+                     fmt(s["rate_theta"]), fmt(s["rate_y"]), fmt(s["c50"]), pct(s["certified"]), fmt(s["kappa"]),
+                     fmt(s["theta_rel"]), fmt(s["theta_rel_p95"]), fmt(s["floor_pred"]), pct(s["converged"]),
+                     pct(s["floor"]), pct(v.numbers.get("meets")), v.verdict])
+    rep.w("**Evidence.** Gain conditions:", "", *cond_lines, "")
+    rep.w(md_table(["batch", "runs", "ok", "diverged", "max_steps", "median rate_e", "median rate_theta",
+                    "median rate_y", "median certified c", "certified (c>0)", "median kappa",
+                    "median theta_tilde(t1)/theta", "95 %", "predicted floor/theta (median)", "converged",
+                    "on a floor", "meet all", "batch verdict"], rows), "")
+    rep.w("`predicted floor` is `|theta - A^-1 b|` from the recorded stack (`A = sum Y_i^T Y_i`, "
+          "`b = sum Y_i^T U_i`): the estimate the CL term alone drives to once the gradient term has died out.", "")
+    rep.fig(_rates_figure(rep, folders, f"rates_{key}.png", spec["title"]), f"rate distributions, {key}")
+    rep.fig(_envelopes_figure(rep, folders, f"envelopes_{key}.png", spec["title"]), f"envelopes, {key}")
+    for b in batches:
+        rep.w(f"- batch `{b.verdict.claim}`: {b.verdict.verdict}: {b.verdict.reason}")
+    rep.w("")
+    rep.verdict(spec["title"], V.combine(key, [b.verdict for b in batches]))
+
+
+def _radius_rows(piv, cell) -> list[list]:
+    return [[f"<= {r:g}"] + [cell(piv.loc[r, g]) for g in piv.columns] for r in piv.index]
+
+
+def semiglobal(rep: Writer):
+    folders = rep.by("semiglobal")
+    laws = sorted({f.claim or f.controller for f in folders}) or ["thm1", "thm2", "thm3"]
+    rep.w("## Semi-global regions: success against initial-error radius and gains", "",
+          f"**Paper.** {SEMIGLOBAL_PAPER}", "", f"**Criterion.** {V.SEMIGLOBAL_CRITERION}", "")
+    for law in laws:
+        title = f"Semi-global region, {law} law"
+        fs = [f for f in folders if (f.claim or f.controller) == law]
+        rep.w(f"### {title}", "")
+        if not fs:
+            rep.w("No results folder.", "")
+            rep.verdict(title, V.Verdict(f"semiglobal-{law}", V.INCONCLUSIVE, "no results folder", V.SEMIGLOBAL_CRITERION))
+            continue
+        tables = [(f, *semiglobal_table(f)) for f in fs]
+        for f, gcol, t in tables:
+            if t.empty:
+                rep.w(f"`{f.label}`: fewer than {MIN_BIN} runs in every (radius bin, gain) cell: nothing to read.", "")
+                continue
+            piv = t.pivot(index="radius", columns="gain", values="success")
+            heads = ["|e(0)|"] + [fmt(g) for g in piv.columns]
+            rep.w(f"Success fraction, `{f.label}` ({f.controller}; rows: `|e(0)|` bin in rad, columns: "
+                  f"`{gcol}`):", "", md_table(heads, _radius_rows(piv, pct)), "")
+            piv_r = t.pivot(index="radius", columns="gain", values="rate_e")
+            rep.w("Median fitted rate of `|e|` (1/s):", "", md_table(heads, _radius_rows(piv_r, fmt)), "")
+            piv_e = t.pivot(index="radius", columns="gain", values="e_final")
+            rep.w("Median `|e(t1)|` (rad); success needs `|e(t1)| <= max(1e-2 |e(0)|, 1e-4)`, so a residual "
+                  "tracking error (e.g. left by a parameter-error floor) fails small-`|e(0)|` bins first:", "",
+                  md_table(heads, _radius_rows(piv_e, fmt)), "")
+            piv_d = t.pivot(index="radius", columns="gain", values="diverged")
+            rep.w("Diverged fraction:", "", md_table(heads, _radius_rows(piv_d, pct)), "")
+            stops = []
+            for g in piv.columns:
+                bad = [f"<= {fmt(r)}" for r in piv.index if not piv.loc[r, g] >= V.HOLD_FRACTION]
+                div = [f"<= {fmt(r)}" for r in piv_d.index if piv_d.loc[r, g] > 0]
+                stops.append(f"`{gcol}` = {fmt(g)}: " + (f"below 95 % success in bins {', '.join(bad)}" if bad
+                                                          else "at least 95 % success in every bin")
+                             + (f", divergence in bins {', '.join(div)}" if div else ", no divergence"))
+            rep.w("Where it stops working: " + "; ".join(stops) + ".", "")
+            name = P.semiglobal_map(piv.to_numpy(float), [fmt(g) for g in piv.columns],
+                                    [f"<= {r:g}" for r in piv.index], gcol,
+                                    rep.figdir / f"semiglobal_{law}_{f.path.name}.png", f"{f.label}")
+            rep.fig(name, f"success map {law}")
+        table = pd.concat([t for _, _, t in tables], ignore_index=True)
+        v = V.semiglobal_verdict(table, claim=f"semiglobal-{law}")
+        e0max = max(float(np.nanmax(f.df["e0"])) for f in fs)
+        v.reason += f"; tested |e(0)| <= {e0max:.2f} rad, {sum(len(f.df) for f in fs)} runs"
+        rep.verdict(title, v)
+
+
+def baselines(rep: Writer):
+    rep.w("## Baselines on the same batch (SPEC section 6)", "")
+    ref = [f for f in rep.by("rates", "thm1") if not f.meta.get("in_hypotheses")]
+    base = rep.by("baseline")
+    group = ref[:1] + base
+    if not base:
+        rep.w("No baseline results folder.", "")
+        return
+    rows = []
+    for f in group:
+        s = batch_stats(f.df)
+        stack = "refreshed" if f.refreshed else ("none (k_theta = 0)" if f.controller == "no_cl" else "fixed")
+        rows.append([f.label, f.controller, stack, s["n"], pct(s["ok"]), pct(s["diverged"]), fmt(s["e_final"]),
+                     fmt(s["rate_e"]), fmt(s["rate_theta"]), fmt(s["theta_rel"]), fmt(s["theta_rel_p95"]),
+                     pct(s["converged"]), pct(s["floor"]), pct(s["certified"]), fmt(s["c50"])])
+    rep.w(f"Same random batch of initial conditions and plants in every row: **{same_batch(group)}**.", "",
+          md_table(["batch", "controller", "stack", "runs", "ok", "diverged", "median |e(t1)|", "median rate_e",
+                    "median rate_theta", "median theta_tilde(t1)/theta", "95 %", "converged", "on a floor",
+                    "certified (c>0)", "median c"], rows), "",
+          "`certified` uses each law's own reference kappa (baselines have no theorem; their kappa is the "
+          "constant of the same quadratic Lyapunov bound with their gains).", "")
+    title = "baselines and Theorem 1 on the same batch"
+    rep.fig(_envelopes_figure(rep, group, "envelopes_baselines.png", title), "baselines")
+    rep.fig(_rates_figure(rep, group, "rates_baselines.png", title), "baseline rates")
+
+
+def bound_check(rep: Writer):
+    rep.w("## Theorem-bound check: `|y(t)| <= kappa |y(0)| exp(-c t)`", "",
+          "For every run, `certified_rate` is the largest `c` for which the bound holds at every saved time with "
+          "the theorem's own constant `kappa = sqrt(lambda2/lambda1)` (Theorem 3 claims no such bound; its kappa "
+          "is the Theorem-2 form with `P(0)`, a reference value only). A run with `c <= 0` overshoots `kappa`.", "")
+    rows = []
+    for f in rep.folders:
+        if f.experiment not in ("rates", "baseline"):
+            continue
+        ok = ok_rows(f.df)
+        s = batch_stats(f.df)
+        rows.append([f.label, f.controller, s["n"], fmt(s["kappa"]), pct(s["certified"]),
+                     fmt(percentile(ok["certified_rate"], 5)), fmt(percentile(ok["certified_rate"], 50)),
+                     fmt(percentile(ok["certified_rate"], 95)), fmt(percentile(ok["rate_y"], 50))])
+    rep.w(md_table(["batch", "controller", "runs", "median kappa", "bound holds (c > 0)", "c: 5 %", "median",
+                    "95 %", "median fitted rate of |y|"], rows), "")
+
+
+def summary(rep: Writer):
+    rows = [[t, v.verdict, v.reason] for t, v in rep.verdicts]
+    block = ["## Summary of verdicts", "", md_table(["claim", "verdict", "reason"], rows), ""]
+    rep.lines[rep.summary_at:rep.summary_at] = block
