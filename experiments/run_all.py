@@ -4,10 +4,10 @@
     python experiments/run_all.py --scale moderate    # ~15 min on 2 CPU cores: 256 runs per batch
     python experiments/run_all.py --scale full        # the configs' own sizes (4096 per batch)
 
-Each experiment is a config in ``configs/`` run with ``clx.run_experiment`` into
+Each experiment is a config in ``configs/`` run with ``clx.experiments.run`` into
 ``OUT/<name>/``; beside its results the driver writes ``clx_experiment.json`` (the folder's role
 in the report). Finished folders are skipped (``--force`` reruns them; a partial one resumes).
-Then ``clx report OUT`` writes ``OUT/report.md`` (``--report`` to put it elsewhere, e.g.
+Then ``clx.experiments.report`` (``clx report OUT``) writes ``OUT/report.md`` (``--report`` to put it elsewhere, e.g.
 ``experiments/results/REPORT.md``). The Theorem-1 batch (``thm1``), the four baselines and the
 three stack placements share seed, n_samples, sampling and t1: they run on the same random
 initial conditions and plants (the driver checks it after the runs).
@@ -27,8 +27,15 @@ from __future__ import annotations
 import argparse
 import json
 import pathlib
+import shutil
 import sys
 import time
+
+import jax
+import numpy as np
+import pandas as pd
+
+import clx.experiments as ex
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 CONFIGS = ROOT / "configs"
@@ -71,12 +78,11 @@ SCALES = {
     "full": dict(batch=None, ofb=None, conditions=None, grid=None, grid_ofb=None),
 }
 MAX_TRAJECTORIES = 4096  # per-run trajectories kept (for the per-run stall test of the floor)
+SIDE_CAR = "clx_experiment.json"  # a folder's role in the report (read by clx.experiments.report)
 
 
 def overrides_for(config_path: pathlib.Path, group: str, scale: str) -> list[str]:
-    from clx._config import load_config
-
-    cfg = load_config(config_path)
+    cfg = ex.load_config(config_path)
     n = SCALES[scale][group] or cfg.n_samples
     total = n * cfg.n_grid
     out = [f"n_samples={n}", f"chunk_size={min(total, 1024)}", f"output.n_trajectories={min(total, MAX_TRAJECTORIES)}"]
@@ -86,31 +92,23 @@ def overrides_for(config_path: pathlib.Path, group: str, scale: str) -> list[str
 
 
 def run_one(name: str, out_root: pathlib.Path, scale: str, force: bool) -> pathlib.Path:
-    import clx
-    from clx._report import SIDE_CAR
-
     file, group, meta = EXPERIMENTS[name]
     out = out_root / name
     if (out / "manifest.json").exists() and (out / "summary.parquet").exists() and not force:
         print(f"[run_all] {name}: already done in {out}", flush=True)
     else:
         if force and out.exists():
-            import shutil
-
             shutil.rmtree(out)
         ov = overrides_for(CONFIGS / file, group, scale)
         print(f"[run_all] {name}: {file} {' '.join(ov)}", flush=True)
         t0 = time.perf_counter()
-        clx.run_experiment(CONFIGS / file, out, overrides=ov, progress=False)
+        ex.run(CONFIGS / file, out, overrides=ov, progress=False)
         print(f"[run_all] {name}: {time.perf_counter() - t0:.0f} s", flush=True)
     (out / SIDE_CAR).write_text(json.dumps({**meta, "scale": scale, "config": f"configs/{file}"}, indent=2))
     return out
 
 
 def check_same_batch(out_root: pathlib.Path) -> bool:
-    import numpy as np
-    import pandas as pd
-
     frames = {n: pd.read_parquet(out_root / n / "summary.parquet") for n in SAME_BATCH
               if (out_root / n / "summary.parquet").exists()}
     if len(frames) < 2:
@@ -136,8 +134,6 @@ def main(argv=None) -> int:
     ap.add_argument("--force", action="store_true", help="rerun finished experiments")
     args = ap.parse_args(argv)
 
-    import jax
-
     jax.config.update("jax_enable_x64", True)
     out_root = args.out or ROOT / "runs" / f"verdicts-{args.scale}"
     out_root.mkdir(parents=True, exist_ok=True)
@@ -147,9 +143,7 @@ def main(argv=None) -> int:
     print(f"[run_all] experiments: {time.perf_counter() - t0:.0f} s", flush=True)
     check_same_batch(out_root)
     if not args.no_report:
-        from clx._report import report
-
-        path = report([out_root], out=args.report)
+        path = ex.report([out_root], out=args.report)
         lines = path.read_text().splitlines()
         cmd = " ".join(["python", "experiments/run_all.py"] + list(argv if argv is not None else sys.argv[1:]))
         lines[1:1] = ["", f"Produced by `{cmd}` (scale `{args.scale}`; results in `{out_root}`)."]
