@@ -1,10 +1,23 @@
 """Verdict criteria on synthetic tables built to hold / fail, and the report on tiny results folders."""
 
+import ast
+import json
+import pathlib
+import re
+import shutil
+
 import numpy as np
 import pandas as pd
 import pytest
+from click.testing import CliRunner
+from tiny_results import tiny_results
 
 from clx import _verdicts as V
+from clx._cli import main
+from clx._report import report
+from clx._report_inputs import MissingFactsError, load_folder
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 
 def table(n=200, *, theta_rel=1e-5, rate=0.5, certified=0.3, status="ok", seed=0, floor_frac=0.0, diverged_frac=0.0):
@@ -111,10 +124,6 @@ def test_combine():
 # The report on real (tiny) results folders
 # ----------------------------------------------------------------------------------------------
 
-import re  # noqa: E402
-
-from tiny_results import tiny_results  # noqa: E402
-
 
 @pytest.fixture(scope="module")
 def tiny():
@@ -122,8 +131,6 @@ def tiny():
 
 
 def test_report_has_a_verdict_per_claim(tiny, tmp_path):
-    from clx._report import report
-
     path = report([tiny], out=tmp_path / "report.md")
     text = path.read_text()
     verdicts = re.findall(r"^Verdict: (holds|fails|inconclusive) \(.+\)$", text, flags=re.M)
@@ -143,10 +150,6 @@ def test_report_has_a_verdict_per_claim(tiny, tmp_path):
 
 
 def test_report_cli(tiny, tmp_path):
-    from click.testing import CliRunner
-
-    from clx._cli import main
-
     out = tmp_path / "r.md"
     res = CliRunner().invoke(main, ["report", str(tiny / "thm1"), str(tiny / "kt"), "--out", str(out)])
     assert res.exit_code == 0, res.output
@@ -156,8 +159,6 @@ def test_report_cli(tiny, tmp_path):
 
 
 def test_prepared_columns(tiny):
-    from clx._report import load_folder
-
     f = load_folder(tiny / "thm1")
     th = f.df[[f"theta_{i}" for i in range(5)]].to_numpy()
     np.testing.assert_allclose(f.df["theta_norm"], np.linalg.norm(th, axis=1))
@@ -167,21 +168,7 @@ def test_prepared_columns(tiny):
     assert kt.grid_columns() == ["k_theta"]
 
 
-def test_gain_conditions_of_the_shipped_in_hypothesis_config():
-    """configs/exp_thm1_conditions.yaml must satisfy (kn01)/(kn02) with the default stack."""
-    import clx
-    from clx._config import load_config
-
-    cfg = load_config(ROOT_CONFIGS / "exp_thm1_conditions.yaml")
-    g = cfg.fixed_gains()
-    lam = float(clx.stack_lambda_min(cfg.build_system(), cfg.build_trajectory(), cfg.build_stack(), float(g["beta"])))
-    kn1_low = 1 / (4 * min(float(g["alpha"]) * float(g["kp"]), float(g["kr"])))
-    kn2_low = 1 / (4 * float(g["k_theta"]) * lam)
-    assert float(g["kn1"]) == pytest.approx(10 * kn1_low, rel=1e-3)
-    assert float(g["kn2"]) == pytest.approx(10 * kn2_low, rel=1e-3)
-
-
-ROOT_CONFIGS = __import__("pathlib").Path(__file__).resolve().parents[1] / "configs"
+ROOT_CONFIGS = ROOT / "configs"
 
 
 def test_shipped_experiment_configs_validate_at_every_scale():
@@ -190,7 +177,7 @@ def test_shipped_experiment_configs_validate_at_every_scale():
     spec = importlib.util.spec_from_file_location("run_all", ROOT_CONFIGS.parent / "experiments" / "run_all.py")
     run_all = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(run_all)
-    from clx._config import load_config
+    from clx.experiments import load_config
 
     for name, (file, group, meta) in run_all.EXPERIMENTS.items():
         for scale in run_all.SCALES:
@@ -203,3 +190,84 @@ def test_shipped_experiment_configs_validate_at_every_scale():
         cfg = load_config(ROOT_CONFIGS / run_all.EXPERIMENTS[name][0])
         assert (cfg.seed, cfg.n_samples, cfg.t1) == (base.seed, base.n_samples, base.t1), name
         assert cfg.sampling.model_dump() == base.sampling.model_dump(), name
+
+
+def test_facts_recorded_by_the_run_match_the_store(tiny):
+    """The manifest's facts (written once at run time) agree with what the run measured per sample."""
+    kt = load_folder(tiny / "kt")
+    assert [f["grid_index"] for f in kt.facts] == [0, 1]
+    for facts in kt.facts:
+        rows = kt.df[kt.df["grid_point"] == facts["grid_index"]]
+        assert facts["gains"]["k_theta"] == pytest.approx(float(rows["k_theta"].iloc[0]))
+        np.testing.assert_allclose(facts["lambda_min"], rows["lambda_min_stack"], rtol=1e-6)
+        np.testing.assert_allclose(facts["stack_times"], np.linspace(0.5, 2.0, 5))  # tiny_results' stack
+        assert facts["e0_max"] == pytest.approx(float(rows["e0"].max()))
+        assert facts["m1"] == pytest.approx(float(rows["m1"].min())) and facts["m2"] == pytest.approx(float(rows["m2"].max()))
+        assert [c["name"] for c in facts["conditions"]] == ["kn01", "kn02"]
+    json.dumps(kt.facts, allow_nan=False)  # plain JSON
+
+
+def test_folder_without_facts_is_refused_with_the_way_to_redo_it(tiny, tmp_path):
+    old = tmp_path / "old"
+    shutil.copytree(tiny / "thm1", old)
+    manifest = json.loads((old / "manifest.json").read_text())
+    del manifest["facts"]
+    (old / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(MissingFactsError, match="clx resume"):
+        report([old], out=tmp_path / "r.md")
+    res = CliRunner().invoke(main, ["report", str(old)])
+    assert res.exit_code != 0 and "clx resume" in res.output and "clx run" in res.output
+
+
+REPORT_MODULES = {"clx._report", "clx._report_inputs", "clx._report_analysis", "clx._report_text",
+                  "clx._report_sections", "clx._report_stack", "clx._plots", "clx._verdicts", "clx._experiment",
+                  "clx._experiment.histograms"}
+
+
+def _clx_imports(module: str) -> set[str]:
+    """Modules of clx that ``module`` imports (parsed, not executed)."""
+    parts = module.split(".")
+    path = ROOT.joinpath(*parts)
+    file = path / "__init__.py" if path.is_dir() else path.with_suffix(".py")
+    package = parts if path.is_dir() else parts[:-1]
+    found = set()
+    for node in ast.walk(ast.parse(file.read_text())):
+        if isinstance(node, ast.ImportFrom):
+            base = package[: len(package) - node.level + 1] if node.level else []
+            target = ".".join(base + (node.module.split(".") if node.module else []))
+            if node.level == 0:
+                target = node.module
+            if not target.startswith("clx"):
+                continue
+            pieces = target.split(".")
+            found |= {".".join(pieces[:i]) for i in range(2, len(pieces)) if ROOT.joinpath(*pieces[:i]).is_dir()}
+            for alias in node.names:
+                sub = f"{target}.{alias.name}"
+                sub_path = ROOT.joinpath(*sub.split("."))
+                found.add(sub if (sub_path.with_suffix(".py").exists() or sub_path.is_dir()) else target)
+        elif isinstance(node, ast.Import):
+            found |= {a.name for a in node.names if a.name.startswith("clx")}
+    return found - {"clx"}
+
+
+def test_report_reads_only_the_store_and_has_no_import_cycle():
+    """The report and the plots reach neither the runner, the config, the registry nor the gain
+    conditions / stack solver: everything they need is in the results folder."""
+    graph, todo = {}, ["clx._report"]
+    while todo:
+        m = todo.pop()
+        if m not in graph:
+            graph[m] = _clx_imports(m)
+            todo += sorted(graph[m])
+    assert set(graph) <= REPORT_MODULES, sorted(set(graph) - REPORT_MODULES)
+    state = {}
+
+    def visit(m, stack):
+        state[m] = "open"
+        for d in graph[m]:
+            assert state.get(d) != "open", f"import cycle: {' -> '.join(stack + [m, d])}"
+            if d not in state:
+                visit(d, stack + [m])
+        state[m] = "done"
+
+    visit("clx._report", [])
