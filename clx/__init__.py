@@ -22,8 +22,6 @@ from ._stack import (
     stack_lambda_min as stack_lambda_min,
     stack_regressors as stack_regressors,
 )
-
-__version__ = "0.1.0"
 from ._metrics import (
     certified_rate as certified_rate,
     fitted_rate as fitted_rate,
@@ -32,5 +30,9 @@ from ._metrics import (
     stack_floor as stack_floor,
     theorem_constant as theorem_constant,
 )
-from ._config import ConfigError as ConfigError, ExperimentConfig as ExperimentConfig, load_config as load_config
-from ._montecarlo import make_plan as make_plan, merge_results as merge_results, run_chunk as run_chunk, run_experiment as run_experiment
+
+# Experiments live in clx.experiments; these three stay here for existing scripts.
+from . import experiments as experiments
+from .experiments import ConfigError as ConfigError, load_config as load_config, run_experiment as run_experiment
+
+__version__ = "0.1.0"

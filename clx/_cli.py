@@ -2,22 +2,34 @@
 
 from __future__ import annotations
 
+import json
 import pathlib
 import sys
 import time
 
 import click
+import jax.numpy as jnp
+import numpy as np
+from tabulate import tabulate
+
+from ._bench_cli import bench_command
+from ._experiment.errors import ConfigError
+from ._experiment.jax_setup import prepare_jax
+from ._experiment.loading import load_config
+from ._experiment.runner import WorkerFailed, resume as resume_folder, run_experiment
+from ._experiment.schema import StackConfig
+from ._experiment.store import read_summary
+from ._metrics import run_metrics, theorem_constant
+from ._registry import CONTROLLERS, DEFAULT_TRAJECTORY, TRAJECTORIES, make_system
+from ._report import report_command
+from ._simulate import STATUS_NAMES, simulate
+from ._stack import Stack
 
 _SET_HELP = "override a config key, e.g. --set controller.gains.kp=30 (value read as YAML); repeatable"
 
 
-def _x64():
-    import jax
-
-    from ._montecarlo import configure_xla_cpu
-
-    configure_xla_cpu()  # before the first computation starts the backend
-    jax.config.update("jax_enable_x64", True)
+def _prepare_jax():
+    prepare_jax()  # the XLA flag before the first computation starts the backend, then float64
 
 
 def _fail(err) -> None:
@@ -36,9 +48,7 @@ def main():
 @click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE", help=_SET_HELP)
 def validate(config, overrides):
     """Check CONFIG (and overrides) without running anything."""
-    _x64()
-    from ._config import ConfigError, load_config
-
+    _prepare_jax()
     try:
         cfg = load_config(config, overrides)
     except ConfigError as err:
@@ -49,8 +59,6 @@ def validate(config, overrides):
 
 
 def summary_rows(table) -> list[list]:
-    import numpy as np
-
     rows = []
     for col in ("e_final", "theta_tilde_final", "rate_e", "rate_theta", "rate_y", "certified_rate", "kappa",
                 "lambda_min_stack"):
@@ -64,12 +72,6 @@ def summary_rows(table) -> list[list]:
 
 
 def print_summary(out: pathlib.Path) -> None:
-    import json
-
-    from tabulate import tabulate
-
-    from ._montecarlo import read_summary
-
     table = read_summary(out)
     manifest = json.loads((out / "manifest.json").read_text())
     counts = manifest["counts_by_status"]
@@ -86,12 +88,12 @@ def print_summary(out: pathlib.Path) -> None:
 
 
 def _run(config, out, overrides, progress, process_index, process_count, in_process=False, chunk_timeout=None):
-    from ._config import ConfigError
-    from ._montecarlo import WorkerFailed, run_experiment
-
     try:
-        folder = run_experiment(config, out, overrides=overrides, progress=progress, process_index=process_index,
-                                process_count=process_count, isolate=not in_process, chunk_timeout=chunk_timeout)
+        if config is None:  # resume
+            folder = resume_folder(out, progress=progress, isolate=not in_process, chunk_timeout=chunk_timeout)
+        else:
+            folder = run_experiment(config, out, overrides=overrides, progress=progress, process_index=process_index,
+                                    process_count=process_count, isolate=not in_process, chunk_timeout=chunk_timeout)
     except ConfigError as err:
         _fail(err)
     except WorkerFailed as err:
@@ -122,7 +124,7 @@ def _run(config, out, overrides, progress, process_index, process_count, in_proc
                    "taken for hung and replaced)")
 def run(config, out, overrides, progress, process_index, process_count, in_process, chunk_timeout):
     """Run the Monte Carlo experiment of CONFIG (resumes when --out holds a partial run)."""
-    _x64()
+    _prepare_jax()
     _run(config, out, overrides, progress, process_index, process_count, in_process, chunk_timeout)
 
 
@@ -133,28 +135,18 @@ def run(config, out, overrides, progress, process_index, process_count, in_proce
 @click.option("--chunk-timeout", type=float, default=None, metavar="SECONDS")
 def resume(folder, progress, in_process, chunk_timeout):
     """Resume (or re-merge) the run in FOLDER from its own config.yaml."""
-    _x64()
+    _prepare_jax()
     folder = pathlib.Path(folder)
     if not (folder / "config.yaml").exists():
         _fail(f"{folder} has no config.yaml: not a clx results folder")
-    _run(str(folder / "config.yaml"), folder, (), progress, 0, 1, in_process, chunk_timeout)
+    _run(None, folder, (), progress, 0, 1, in_process, chunk_timeout)
 
 
 @main.command()
 @click.option("--t1", type=float, default=40.0, show_default=True)
 def demo(t1):
     """Run the paper's three controllers once each on the default plant, trajectory and stack."""
-    _x64()
-    import jax.numpy as jnp
-    import numpy as np
-    from tabulate import tabulate
-
-    from ._config import StackConfig
-    from ._metrics import run_metrics, theorem_constant
-    from ._registry import CONTROLLERS, DEFAULT_TRAJECTORY, TRAJECTORIES, make_system
-    from ._simulate import STATUS_NAMES, simulate
-    from ._stack import Stack
-
+    _prepare_jax()
     system = make_system("two_link_planar")
     tname, tkw = DEFAULT_TRAJECTORY["two_link_planar"]
     traj = TRAJECTORIES[tname](**tkw)
@@ -177,15 +169,9 @@ def demo(t1):
                "rtol 1e-8, atol 1e-10")
     click.echo(tabulate(rows, headers=["controller", "theorem", "status", "|e(t1)|", "|theta_tilde(t1)|", "rate_e",
                                        "rate_theta", "certified", "kappa", "wall s"]))
-    del np
 
-
-from ._report import report_command  # noqa: E402
 
 main.add_command(report_command, name="report")
-
-from ._bench_cli import bench_command  # noqa: E402
-
 main.add_command(bench_command, name="bench")
 
 

@@ -6,9 +6,9 @@ Every process runs the same command with its own ``--process-id``::
 
 ``jax.distributed.initialize`` connects the processes through the coordinator (process 0 hosts
 it), which gives each one its index and the process count. Process ``k`` then runs the chunks
-``c % count == k`` of the experiment (``clx.run_experiment(..., process_index=k,
+``c % count == k`` of the experiment (``clx.experiments.run(..., process_index=k,
 process_count=count)``) into the shared results folder ``OUT`` (a network or shared file system
-across hosts), each chunk on all of its own local devices (``clx._sharding``). The runs are
+across hosts), each chunk on all of its own local devices (``clx.experiments.shard_batch``). The runs are
 independent, so processes never exchange arrays: the coordinator's only other job is a barrier
 after the last chunk, after which process 0 merges the chunk files into the summary. The merged
 results equal a single-process run of the same config (the chunks, their inputs and their
@@ -28,6 +28,17 @@ import os
 import pathlib
 import sys
 
+import jax
+
+from ._experiment.jax_setup import prepare_jax
+from ._experiment.loading import load_config
+from ._experiment.measure import batch_function
+from ._experiment.merge import merge_results
+from ._experiment.runner import run_experiment
+from ._experiment.sampling import make_plan
+from ._experiment.store import chunk_path, prepare_folder
+from ._sharding import shard_batch
+
 __all__ = ["initialize", "run_distributed", "main"]
 
 
@@ -38,8 +49,6 @@ def initialize(coordinator_address: str, num_processes: int, process_id: int, *,
         raise ValueError(f"need 0 <= process_id < num_processes, got {process_id}, {num_processes}")
     if num_processes == 1:
         return
-    import jax
-
     jax.distributed.initialize(
         coordinator_address=coordinator_address, num_processes=num_processes, process_id=process_id,
         initialization_timeout=timeout_s,
@@ -76,36 +85,26 @@ def run_distributed(
     for the others, and (process 0) merge. Returns the results folder.
 
     ``shard``: spread each chunk over this process's local devices (when it has several)."""
-    from ._montecarlo import configure_xla_cpu
-
-    configure_xla_cpu()
+    prepare_jax()  # before initialize: the XLA flag must precede the backend
     initialize(coordinator_address, num_processes, process_id)
-
-    import jax
-
-    from . import _montecarlo as mc
-    from ._config import load_config
-    from ._sharding import shard_batch
-
-    mc.enable_x64()
     index, count = (jax.process_index(), jax.process_count()) if num_processes > 1 else (0, 1)
     out = pathlib.Path(out)
     config = load_config(config_or_path, overrides)
     executor = None
     if shard and jax.local_device_count() > 1:
-        executor = shard_batch(mc.make_plan(config, out).batch_fn)
+        executor = shard_batch(batch_function(make_plan(config, out)))
     if index == 0:
-        mc.prepare_folder(mc.make_plan(config, out))
+        prepare_folder(make_plan(config, out))
     if count > 1:
         _barrier("clx-folder-ready", 600)  # process 0 created the folder and plan.json
-    mc.run_experiment(config, out, progress=progress, process_index=index, process_count=count, executor=executor)
+    run_experiment(config, out, progress=progress, process_index=index, process_count=count, executor=executor)
     if count > 1 and _barrier("clx-chunks-done", merge_timeout_s) and index == 0:
-        plan = mc.make_plan(config, out)
+        plan = make_plan(config, out)
         if not (out / "manifest.json").exists() or any(
-            mc.chunk_path(out, c, "parquet").stat().st_mtime > (out / "manifest.json").stat().st_mtime
+            chunk_path(out, c, "parquet").stat().st_mtime > (out / "manifest.json").stat().st_mtime
             for c in range(plan.n_chunks)
         ):
-            mc.merge_results(plan)
+            merge_results(plan)
     return out
 
 

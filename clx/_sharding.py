@@ -114,7 +114,7 @@ def shard_batch(fn: Callable, devices: Sequence[jax.Device] | None = None) -> Sh
     outputs without the padding. With one device it is ``jax.jit(fn)``.
 
     Usable as the Monte Carlo engine's executor:
-    ``clx.run_experiment(cfg, out, executor=shard_batch(plan.batch_fn))``."""
+    ``clx.experiments.run(cfg, out, executor=shard_batch(clx.experiments.batch_function(plan)))``."""
     return ShardedBatch(fn, devices)
 
 

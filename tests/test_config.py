@@ -9,7 +9,8 @@ import pytest
 
 import clx
 from clx import _registry
-from clx._config import ConfigError, load_config, parse_sampled
+from clx._experiment.sampled import parse_sampled
+from clx.experiments import ConfigError, load_config
 
 BASE = {
     "name": "t",

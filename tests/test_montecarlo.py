@@ -11,9 +11,12 @@ import pytest
 import xarray as xr
 
 import clx
-from clx import _montecarlo as mc
+from clx._experiment import runner
+from clx._experiment.histograms import QUANTILES, histogram_quantiles
+from clx._experiment.jax_setup import configure_xla_cpu
+from clx._experiment.sampling import make_plan
 
-mc.configure_xla_cpu()  # at collection, before any test starts jax's backend (see its docstring)
+configure_xla_cpu()  # at collection, before any test starts jax's backend (see its docstring)
 
 BASE = {
     "name": "mc-test",
@@ -45,7 +48,7 @@ def config(**changes):
 
 
 def run(cfg, out, **kw):
-    return mc.run_experiment(cfg, out, progress=False, **kw)
+    return clx.experiments.run(cfg, out, progress=False, **kw)
 
 
 def table(out):
@@ -148,9 +151,9 @@ def test_histogram_quantiles_on_known_data():
     rng = np.random.default_rng(0)
     x = rng.normal(-3, 1, 20000)
     counts = np.histogram(x, bins=240, range=(-14, 6))[0]
-    got = np.log10(mc.histogram_quantiles(counts, -14, 6))
-    np.testing.assert_allclose(got, np.quantile(x, mc.QUANTILES), atol=0.03)
-    assert np.isnan(mc.histogram_quantiles(np.zeros(240), -14, 6)).all()
+    got = np.log10(histogram_quantiles(counts, -14, 6))
+    np.testing.assert_allclose(got, np.quantile(x, QUANTILES), atol=0.03)
+    assert np.isnan(histogram_quantiles(np.zeros(240), -14, 6)).all()
 
 
 def test_chunk_size_does_not_change_the_table(reference, tmp_path):
@@ -162,13 +165,13 @@ def test_chunk_size_does_not_change_the_table(reference, tmp_path):
 def test_same_seed_same_table_other_seed_other_inputs(reference, tmp_path):
     out = run(config(output__plots=True), tmp_path / "again")
     assert_same_results(table(out), table(reference), exact=True)
-    plan = mc.make_plan(clx.load_config(config(seed=4)), tmp_path / "unused")
+    plan = make_plan(clx.load_config(config(seed=4)), tmp_path / "unused")
     other = plan.sample_inputs(np.arange(12))
     assert not np.allclose(other["q0"], table(reference)[["q0_0", "q0_1"]].to_numpy())
 
 
 def test_sample_inputs_depend_on_the_sample_index_only():
-    plan = mc.make_plan(clx.load_config(config()), "unused")
+    plan = make_plan(clx.load_config(config()), "unused")
     full = plan.sample_inputs(np.arange(12))
     part = plan.sample_inputs(np.array([7, 3, 11]))
     for k in ("q0", "theta", "m1"):
@@ -177,7 +180,7 @@ def test_sample_inputs_depend_on_the_sample_index_only():
 
 def test_resume_after_an_interrupted_run(reference, tmp_path, monkeypatch):
     out = tmp_path / "resume"
-    real = mc.run_chunk
+    real = runner.run_chunk
     calls = []
 
     def dies_after_two(plan, c, **kw):
@@ -186,7 +189,7 @@ def test_resume_after_an_interrupted_run(reference, tmp_path, monkeypatch):
         calls.append(c)
         return real(plan, c, **kw)
 
-    monkeypatch.setattr(mc, "run_chunk", dies_after_two)
+    monkeypatch.setattr(runner, "run_chunk", dies_after_two)
     with pytest.raises(KeyboardInterrupt):
         run(config(output__plots=True), out)
     done = sorted((out / "chunks").glob("chunk-*.parquet"))
@@ -197,7 +200,7 @@ def test_resume_after_an_interrupted_run(reference, tmp_path, monkeypatch):
     (out / "chunks" / ".chunk-00002.parquet.tmp-99999").write_bytes(b"partial")
 
     calls.clear()
-    monkeypatch.setattr(mc, "run_chunk", lambda plan, c, **kw: (calls.append(c), real(plan, c, **kw))[1])
+    monkeypatch.setattr(runner, "run_chunk", lambda plan, c, **kw: (calls.append(c), real(plan, c, **kw))[1])
     run(config(output__plots=True), out)
     assert calls == [2]  # only the missing chunk was computed
     assert all(p.stat().st_mtime_ns == m for p, m in mtimes.items())
@@ -217,9 +220,9 @@ def test_a_folder_of_another_experiment_is_refused(reference, tmp_path):
 
 def test_processes_split_the_chunks_and_the_last_one_merges(reference, tmp_path, monkeypatch):
     out = tmp_path / "multi"
-    real = mc.run_chunk
+    real = runner.run_chunk
     calls = []
-    monkeypatch.setattr(mc, "run_chunk", lambda plan, c, **kw: (calls.append(c), real(plan, c, **kw))[1])
+    monkeypatch.setattr(runner, "run_chunk", lambda plan, c, **kw: (calls.append(c), real(plan, c, **kw))[1])
     run(config(output__plots=True), out, process_index=1, process_count=2)
     assert calls == [1] and not (out / "summary.parquet").exists()
     run(config(output__plots=True), out, process_index=0, process_count=2)
@@ -263,15 +266,57 @@ def test_failing_samples_do_not_poison_their_chunk_and_sweeps_are_mapped(referen
     assert m["counts_by_status"] == {"ok": 24, "max_steps": 24, "diverged": 0}
 
 
-def test_inertia_bounds_for_many_plants_match_the_direct_computation():
-    system = clx.systems.TwoLinkPlanar()
-    bounds = mc.InertiaBounds(system)
-    thetas = np.asarray(system.theta) * np.array([[1.0] * 5, [0.8, 1.2, 1.1, 1.0, 1.0], [1.2, 0.9, 0.8, 1.0, 1.0],
-                                                  [0.9, 0.8, 1.2, 1, 1], [1.1, 1.1, 0.9, 1, 1]])
-    m1, m2 = bounds(thetas)
-    for i in (0, 1, 4):
-        ref = clx.systems.inertia_bounds(clx.systems.TwoLinkPlanar(theta=thetas[i]))
-        assert (m1[i], m2[i]) == pytest.approx(ref, rel=1e-12)
+def test_a_samples_inertia_bounds_are_those_of_its_own_plant():
+    """``m1, m2`` of every sample are ``clx.systems.inertia_bounds`` of its sampled plant, whatever
+    other samples are computed with it (one sample, a few, all)."""
+    plan = make_plan(clx.load_config(config()), "unused")
+    full = plan.sample_inputs(np.arange(12))
+    alone = make_plan(clx.load_config(config()), "unused").sample_inputs(np.array([5]))
+    for i in (0, 5, 11):
+        ref = clx.systems.inertia_bounds(clx.systems.TwoLinkPlanar(theta=full["theta"][i]))
+        assert (full["m1"][i], full["m2"][i]) == pytest.approx(ref, rel=1e-12)
+    assert (alone["m1"][0], alone["m2"][0]) == (full["m1"][5], full["m2"][5])
+
+
+THREE_LINK = dict(name="mc-three-link", seed=1, n_samples=3, t1=0.4, system={"name": "three_link_planar"},
+                  controller={"name": "ofb_composite", "gains": {"k": 5.0, "ks": 20.0}},
+                  stack={"times": {"linspace": [0.1, 0.3, 3]}},
+                  sampling={"q0": {"uniform": [-0.5, 0.5]}, "theta": {"relative_uniform": 0.2}},
+                  solver={"max_steps": 2000}, output={"n_save": 3, "n_trajectories": 0, "plots": False})
+
+
+def test_three_link_m1_m2_kappa_are_the_theorem_constants_whatever_the_chunk(tmp_path):
+    """n = 3 (configurations off a grid): each row's m1, m2 and kappa equal
+    ``clx.systems.inertia_bounds`` / ``clx.theorem_constant`` of that row's plant, in runs with
+    chunks of 3 and of 2 (a different batch)."""
+    tables = [table(run(dict(THREE_LINK, chunk_size=size), tmp_path / f"c{size}")) for size in (3, 2)]
+    ctrl = clx.controllers.OFBComposite(**THREE_LINK["controller"]["gains"])
+    for t in tables:
+        for i in range(3):
+            system = clx.systems.ThreeLinkPlanar(theta=t.loc[i, [f"theta_{k}" for k in range(9)]].to_numpy(float),
+                                                 check=False)
+            m1, m2 = clx.systems.inertia_bounds(system)
+            assert (t.loc[i, "m1"], t.loc[i, "m2"]) == pytest.approx((m1, m2), rel=1e-12)
+            assert t.loc[i, "kappa"] == pytest.approx(clx.theorem_constant(system, ctrl), rel=1e-10)
+    np.testing.assert_array_equal(tables[0][["m1", "m2", "kappa"]].to_numpy(), tables[1][["m1", "m2", "kappa"]].to_numpy())
+
+
+def test_manifest_records_the_run_facts_of_every_grid_point(reference):
+    m = json.loads((reference / "manifest.json").read_text())
+    assert m["controller"] == {"name": "fsfb", "cls": "clx._controller.FSFB", "builtin": True}
+    (facts,) = m["facts"]
+    assert facts["grid_index"] == 0 and facts["n"] == 2 and facts["p"] == 5
+    assert facts["stack_size"] == 6
+    np.testing.assert_allclose(facts["stack_times"], np.linspace(0.25, 1.5, 6))
+    t = table(reference)
+    assert facts["m1"] == t["m1"].min() and facts["m2"] == t["m2"].max()
+    system, traj = clx.systems.TwoLinkPlanar(), clx.trajectories.SinusoidRamp()
+    stack = clx.Stack(times=np.linspace(0.25, 1.5, 6))
+    assert facts["lambda_min"] == pytest.approx(float(clx.stack_lambda_min(system, traj, stack, 5.0)), rel=1e-9)
+    np.testing.assert_allclose(facts["qd0"], np.asarray(traj.position(0.0)))
+    assert {c["name"] for c in facts["conditions"]} >= {"kn01", "kn02"}
+    loaded = clx.experiments.load(reference)
+    assert loaded.facts == m["facts"] and len(loaded.table) == 12 and "e_norm" in loaded.timeseries
 
 
 @pytest.mark.slow

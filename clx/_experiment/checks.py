@@ -1,0 +1,146 @@
+"""Semantic checks of a parsed config: everything pydantic cannot know (registered names, keys of
+the chosen classes, shapes against the plant's ``n`` and ``p``, signs of gains over their support)."""
+
+from __future__ import annotations
+
+import dataclasses
+import inspect
+
+import numpy as np
+
+from .._registry import CONTROLLERS, DEFAULT_TRAJECTORY, SYSTEMS, TRAJECTORIES, load_from_file
+from .sampled import can_be_nonzero
+from .schema import ExperimentConfig, gain_fields
+
+def _accepted_kwargs(factory) -> set[str] | None:
+    """Keyword arguments a class or factory accepts (None: anything, it takes ``**kwargs``)."""
+    if inspect.isclass(factory) and dataclasses.is_dataclass(factory):
+        return {f.name for f in dataclasses.fields(factory) if f.init}
+    try:
+        sig = inspect.signature(factory)
+    except (TypeError, ValueError):
+        return None
+    if any(p.kind is p.VAR_KEYWORD for p in sig.parameters.values()):
+        return None
+    return {k for k, p in sig.parameters.items() if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)}
+
+
+def _err_text(err: Exception) -> str:
+    return str(err).splitlines()[0] if str(err) else type(err).__name__
+
+
+def check_semantics(config: ExperimentConfig) -> list[tuple[str, str]]:
+    """The problems ``(dotted path, message)`` of ``config`` (empty: it can run)."""
+
+    problems: list[tuple[str, str]] = []
+
+    # --- system
+    sc = config.system
+    if sc.module is None:
+        if sc.name is None:
+            problems.append(("system.name", f"required; known systems: {', '.join(sorted(SYSTEMS))} "
+                                            "(or give module: path/to/file.py)"))
+            return problems
+        if sc.name not in SYSTEMS:
+            problems.append(("system.name", f"unknown system {sc.name!r}; allowed: {', '.join(sorted(SYSTEMS))}"))
+            return problems
+        factory = SYSTEMS[sc.name]
+    else:
+        try:
+            factory = load_from_file(sc.module, sc.name or "make_system")
+        except Exception as err:  # noqa: BLE001 (a user's file may raise anything)
+            problems.append(("system.module", _err_text(err)))
+            return problems
+    accepted = _accepted_kwargs(factory)
+    if accepted is not None:
+        for key in sc.overrides:
+            if key not in accepted:
+                problems.append((f"system.{key}", f"unknown key for system {sc.name!r}; allowed: "
+                                                  f"{', '.join(['module', 'name'] + sorted(accepted))}"))
+    if problems:
+        return problems
+    try:
+        system = config.build_system()
+    except Exception as err:  # noqa: BLE001
+        problems.append(("system", _err_text(err)))
+        return problems
+    n, p = system.n, system.p
+
+    # --- trajectory
+    tc = config.trajectory
+    if tc.name is None and sc.name not in DEFAULT_TRAJECTORY:
+        problems.append(("trajectory.name", f"required: system {sc.name!r} has no default trajectory; "
+                                            f"allowed: {', '.join(sorted(TRAJECTORIES))}"))
+    elif tc.name is not None and tc.name not in TRAJECTORIES:
+        problems.append(("trajectory.name", f"unknown trajectory {tc.name!r}; allowed: {', '.join(sorted(TRAJECTORIES))}"))
+    else:
+        name, _ = config.trajectory_spec()
+        accepted = _accepted_kwargs(TRAJECTORIES[name])
+        bad = [k for k in tc.overrides if accepted is not None and k not in accepted]
+        for key in bad:
+            problems.append((f"trajectory.{key}", f"unknown key for trajectory {name!r}; allowed: "
+                                                  f"{', '.join(['name'] + sorted(accepted))}"))
+        if not bad:
+            try:
+                traj = config.build_trajectory()
+                qd = np.asarray(traj.position(0.0))
+                if qd.shape != (n,):
+                    problems.append(("trajectory", f"gives {qd.shape[0] if qd.ndim else 1} joints, the system has n={n}"))
+            except Exception as err:  # noqa: BLE001
+                problems.append(("trajectory", _err_text(err)))
+
+    # --- controller
+    cc = config.controller
+    if cc.name not in CONTROLLERS:
+        problems.append(("controller.name", f"unknown controller {cc.name!r}; allowed: {', '.join(sorted(CONTROLLERS))}"))
+    else:
+        cls = CONTROLLERS[cc.name]
+        allowed = [f.name for f in gain_fields(cls)]
+        extra = {"model": system} if getattr(cls, "needs_model", False) else {}
+        for key, value in cc.gains.items():
+            path = f"controller.gains.{key}"
+            if key not in allowed:
+                problems.append((path, f"unknown gain for controller {cc.name!r}; allowed: {', '.join(sorted(allowed))}"))
+                continue
+            for v in value.support():
+                try:
+                    ctrl = cls(**extra, **{key: v})
+                    ctrl.check_dims(n, p)
+                except (TypeError, ValueError) as err:
+                    problems.append((path, _err_text(err)))
+                    break
+        if not problems:
+            try:
+                ctrl = cls(**extra, **config.fixed_gains())
+                ctrl.check_dims(n, p)
+            except (TypeError, ValueError) as err:
+                problems.append(("controller.gains", _err_text(err)))
+
+    # --- stack
+    times = config.stack.time_values()
+    try:
+        config.build_stack()
+    except (TypeError, ValueError) as err:
+        problems.append(("stack.refresh.period" if config.stack.refresh is not None else "stack", _err_text(err)))
+    if times[0] >= config.t1:
+        problems.append(("stack.times", f"no recording instant before t1={config.t1} (the first is {times[0]})"))
+
+    # --- sampling
+    dims = {"q0": n, "dq0": n, "theta": p, "theta_hat0": p}
+    for key, value in config.sampling.entries().items():
+        shape = value.shape()
+        if shape not in ((), (dims[key],)):
+            what = "joints" if key in ("q0", "dq0") else "parameters"
+            problems.append((f"sampling.{key}", f"has shape {shape}; expected a number or {dims[key]} entries "
+                                                f"(the system has {dims[key]} {what})"))
+    if can_be_nonzero(config.sampling.dq0) and not config.sampling.violate_assumption1:
+        problems.append(("sampling.dq0", "q'(0) != 0 violates Assumption 1; set sampling.violate_assumption1: true "
+                                         "to run it deliberately (the summary labels such samples)"))
+    if config.sampling.violate_assumption1 and not can_be_nonzero(config.sampling.dq0):
+        problems.append(("sampling.violate_assumption1", "is true but sampling.dq0 is zero: give the dq0 to apply"))
+
+    # --- output
+    lo, hi = config.output.hist_range
+    if not lo < hi:
+        problems.append(("output.hist_range", f"impossible range [{lo}, {hi}]: need low < high (log10 units)"))
+    return problems

@@ -1,0 +1,38 @@
+"""Monte Carlo experiments: configs, runs, results folders, reports, scaling out.
+
+    import clx.experiments as ex
+    folder = ex.run("configs/thm1_fsfb.yaml", "runs/thm1", overrides=["n_samples=64"])
+    results = ex.load(folder)              # .table, .timeseries, .manifest, .config, .facts
+    ex.report([folder], "report.md")
+
+For scale-out engines: ``make_plan`` -> ``pending_chunks`` -> ``run_chunk`` (per chunk, anywhere
+the folder is reachable) -> ``merge_results``; ``batch_function(plan)`` is the vmapped per-sample
+measurement, ``shard_batch`` / ``sharded_vmap`` split a batch over a host's devices, and
+``enable_compilation_cache`` shares compiled programs between processes.
+"""
+
+from ._cache import cache_dir as cache_dir, enable_compilation_cache as enable_compilation_cache
+from ._experiment.errors import ConfigError as ConfigError
+from ._experiment.histograms import histogram_quantiles as histogram_quantiles
+from ._experiment.jax_setup import configure_xla_cpu as configure_xla_cpu
+from ._experiment.loading import load_config as load_config
+from ._experiment.measure import batch_function as batch_function, measure_sample as measure_sample
+from ._experiment.merge import Results as Results, load as load, merge_results as merge_results
+from ._experiment.runner import (
+    WorkerFailed as WorkerFailed,
+    resume as resume,
+    run_chunk as run_chunk,
+    run_experiment as run_experiment,
+)
+from ._experiment.sampling import Plan as Plan, make_plan as make_plan
+from ._experiment.schema import ExperimentConfig as ExperimentConfig
+from ._experiment.store import pending_chunks as pending_chunks, read_summary as read_summary
+from ._report import report as report
+from ._sharding import batch_sharding as batch_sharding, shard_batch as shard_batch, sharded_vmap as sharded_vmap
+
+run = run_experiment
+
+
+def validate(config_or_path, overrides=()) -> ExperimentConfig:
+    """Load and check a config (``ConfigError`` names every problem's key path); runs nothing."""
+    return load_config(config_or_path, overrides)
