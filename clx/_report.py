@@ -16,7 +16,7 @@ import pathlib
 import click
 
 from . import _report_sections as S
-from ._report_inputs import SIDE_CAR as SIDE_CAR, MissingFactsError, load_folders
+from ._report_inputs import MissingFactsError, load_folders
 from ._report_stack import stack
 from ._report_text import Writer
 

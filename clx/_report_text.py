@@ -88,9 +88,9 @@ def md_table(headers, rows) -> str:
     return "\n".join(lines)
 
 
-def _requirement(c: dict) -> str:
+def _requirement(c: dict, verb: str = "needs ") -> str:
     symbol = GAIN_SYMBOLS.get(c["gain"], c["gain"])
-    return f"({c['name']}) needs {symbol} {c['relation']} {fmt(c['bound'])} (config: {c['value']:g})"
+    return f"({c['name']}) {verb}{symbol} {c['relation']} {fmt(c['bound'])} (config: {c['value']:g})"
 
 
 def conditions_text(check: ConditionCheck) -> str:
@@ -108,7 +108,8 @@ def conditions_text(check: ConditionCheck) -> str:
     if facts.get("theorem") == "thm1":
         return where + "; ".join(_requirement(c) for c in conds) + "; the paper asks for `>>`"
     return (f"{where}with bounding functions rho3 = rho4 = 1 + |z| at |z(0)| <= {facts['z_bound']:.3g} and the damping "
-            "gains at their bare lower bounds, " + " and ".join(_requirement(c) for c in conds))
+            "gains at their bare lower bounds, "
+            + " and ".join(_requirement(c, "needs " if i == 0 else "") for i, c in enumerate(conds)))
 
 
 class Writer:
