@@ -13,12 +13,12 @@ within +-20 % of nominal, theta_hat0 = 0 (configs/default.yaml's sampling). Comp
   (benchmarks/scipy_model.py); a few runs, per-run cost extrapolated;
 - a Python loop over a jitted single ``clx.simulate``;
 - ``clx.simulate`` under ``jax.vmap`` at N = 1 ... 16384 on one device (compile timed apart);
-  the same batch sharded over all host devices (clx._sharding);
+  the same batch sharded over all host devices (clx.experiments.shard_batch);
 - fixed-step RK4 fused into ``lax.scan`` at matched final accuracy (benchmarks/ceiling.py).
 
 The process splits the host into one XLA device per core (``--xla_force_host_platform_device_count``)
 before importing jax, so that the sharded rows can use every core; the vmap rows run on device 0.
-Like ``clx run``, it sets ``--xla_cpu_multi_thread_eigen=false`` (see clx._montecarlo.configure_xla_cpu).
+Like ``clx run``, it sets ``--xla_cpu_multi_thread_eigen=false`` (see clx.experiments.configure_xla_cpu).
 """
 
 from __future__ import annotations
@@ -32,7 +32,7 @@ if "jax" not in sys.modules:
         count = os.environ.get("CLX_BENCH_DEVICES", "auto")
         count = str(os.cpu_count() or 1) if count == "auto" else count
         _flags = os.environ["XLA_FLAGS"] = f"{_flags} --xla_force_host_platform_device_count={count}".strip()
-    if "xla_cpu_multi_thread_eigen" not in _flags:  # as clx run does (clx._montecarlo.configure_xla_cpu)
+    if "xla_cpu_multi_thread_eigen" not in _flags:  # as clx run does (clx.experiments.configure_xla_cpu)
         os.environ["XLA_FLAGS"] = f"{_flags} --xla_cpu_multi_thread_eigen=false".strip()
 os.environ.setdefault("JAX_ENABLE_X64", "1")
 
@@ -261,7 +261,7 @@ def bench_vmap(controller: str, x: dict, n: int, device, repeats: int) -> dict:
 def bench_sharded(controller: str, x: dict, n: int, repeats: int) -> dict:
     import jax
 
-    from clx._sharding import shard_batch
+    from clx.experiments import shard_batch
 
     sb = shard_batch(batch_fn(controller))
     xs = {k: v[:n] for k, v in x.items()}
@@ -329,7 +329,7 @@ def compile_probe(n: int, cache: str | None) -> dict:
     import jax
 
     import clx
-    from clx._cache import enable_compilation_cache
+    from clx.experiments import enable_compilation_cache
 
     if cache:
         enable_compilation_cache(cache)
@@ -451,21 +451,20 @@ def million(args) -> dict:
     import jax
 
     import clx
-    from clx._cache import enable_compilation_cache
+    from clx.experiments import enable_compilation_cache
 
     enable_compilation_cache()
     out = pathlib.Path(args.results or tempfile.mkdtemp(prefix="clx-million-"))
     overrides = [f"n_samples={args.n}", f"chunk_size={args.chunk}", "output.plots=false"] + list(args.set or [])
     executor = None
     if args.sharded:
-        from clx._montecarlo import make_plan
-        from clx._sharding import shard_batch
+        from clx.experiments import batch_function, make_plan, shard_batch
 
-        plan = make_plan(clx.load_config(ROOT / "configs" / "default.yaml", overrides), out)
-        executor = shard_batch(plan.batch_fn)
+        plan = make_plan(clx.experiments.load_config(ROOT / "configs" / "default.yaml", overrides), out)
+        executor = shard_batch(batch_function(plan))
     t0 = time.perf_counter()
     with PeakRSS() as mem:
-        clx.run_experiment(ROOT / "configs" / "default.yaml", out, overrides=overrides, progress=True,
+        clx.experiments.run(ROOT / "configs" / "default.yaml", out, overrides=overrides, progress=True,
                            executor=executor)
     wall = time.perf_counter() - t0
     manifest = json.loads((out / "manifest.json").read_text())

@@ -12,6 +12,7 @@ from .._registry import CONTROLLERS, DEFAULT_TRAJECTORY, SYSTEMS, TRAJECTORIES, 
 from .sampled import can_be_nonzero
 from .schema import ExperimentConfig, gain_fields
 
+
 def _accepted_kwargs(factory) -> set[str] | None:
     """Keyword arguments a class or factory accepts (None: anything, it takes ``**kwargs``)."""
     if inspect.isclass(factory) and dataclasses.is_dataclass(factory):

@@ -18,6 +18,7 @@ from .checks import check_semantics
 from .errors import ConfigError
 from .schema import ExperimentConfig
 
+
 class _UniqueKeyLoader(yaml.SafeLoader):
     """Safe loader that refuses duplicate keys (PyYAML silently keeps the last one)."""
 

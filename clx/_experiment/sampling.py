@@ -15,7 +15,6 @@ import os
 import pathlib
 import zlib
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np

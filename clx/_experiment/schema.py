@@ -48,6 +48,7 @@ from .._registry import CONTROLLERS, DEFAULT_TRAJECTORY, TRAJECTORIES, make_syst
 from .._stack import Refresh, Stack
 from .sampled import Sampled, SampledGain, SampledInput, SampledParam, as_array, as_number, parse_sampled, plain_data
 
+
 class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", arbitrary_types_allowed=True)
 
