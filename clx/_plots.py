@@ -149,7 +149,7 @@ def threshold_success_map(table, config, path, title=""):
         fig.colorbar(im, ax=ax, label="success fraction")
         if len(axes) > 2:
             ax.set_title("averaged over " + ", ".join(p for p, _ in axes[2:]), fontsize=8)
-    fig.suptitle(f"{title}: success fraction ({config.n_samples} samples per point)")
+    fig.suptitle(f"{title}: fraction meeting the config's success thresholds ({config.n_samples} samples per point)")
     _save(fig, path)
 
 
