@@ -264,6 +264,14 @@ def test_failing_samples_do_not_poison_their_chunk_and_sweeps_are_mapped(referen
         assert int(ts["e_norm_missing"].sel(grid_point=2).isel(time=-1)) == 12
     m = json.loads((out / "manifest.json").read_text())
     assert m["counts_by_status"] == {"ok": 24, "max_steps": 24, "diverged": 0}
+    # run facts per grid point, with that grid point's gains and samples
+    assert [f["grid_index"] for f in m["facts"]] == [0, 1, 2, 3]
+    assert [f["gains"]["kp"] for f in m["facts"]] == [20.0, 20.0, 1e9, 1e9]
+    for f in m["facts"]:
+        rows = t[t["grid_point"] == f["grid_index"]]
+        assert f["m1"] == rows["m1"].min()
+        assert f["e0_max"] == pytest.approx(float(np.max(np.linalg.norm(
+            np.asarray(f["qd0"]) - rows[["q0_0", "q0_1"]].to_numpy(), axis=1))), rel=1e-12)
 
 
 def test_a_samples_inertia_bounds_are_those_of_its_own_plant():

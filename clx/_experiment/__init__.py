@@ -1,8 +1,12 @@
-"""The experiment layer, one stage per module, data flowing one way (see README "Layout").
+"""The experiment layer, one stage per module, data flowing one way (README "Layout"):
 
-errors -> sampled -> schema -> checks -> loading        the config
-sampling                                               per-sample inputs (the Plan)
-histograms -> measure                                  batched simulate + per-sample measurement
-store -> manifest -> merge                             chunk files, the merged results folder
-runner                                                 run_experiment, resume, the watched worker
+    jax_setup                                  the one XLA-flag / float64 set-up
+    errors, sampled -> schema -> checks -> loading   the config: parse, check, load
+    sampling                                   the Plan: per-sample inputs keyed by (seed, index, name)
+    histograms -> measure                      batched simulate + the per-sample measurement
+    store                                      chunk files, atomic writes, summary table, sessions
+    manifest -> merge                          provenance + run facts; the merged folder, ``load``
+    runner                                     run_experiment, resume, run_chunk, the watched worker
+
+The public names are re-exported by ``clx.experiments``.
 """
