@@ -1,7 +1,7 @@
 import os
 
 # XLA:CPU in this jaxlib can deadlock in its multithreaded Eigen pool on vmapped batches (see
-# clx/_montecarlo.py); the single-threaded pool avoids it. Must be set before jax starts.
+# clx/_experiment/jax_setup.py); the single-threaded pool avoids it. Must be set before jax starts.
 if "xla_cpu_multi_thread_eigen" not in os.environ.get("XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_cpu_multi_thread_eigen=false").strip()
 

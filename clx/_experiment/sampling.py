@@ -27,9 +27,13 @@ from .schema import ExperimentConfig
 # Columns of the summary table that a gain's column must not shadow (it is renamed gain_<name>).
 RESERVED_COLUMNS = ("e_final", "theta_tilde_final", "rate_e", "rate_theta", "rate_y", "certified_rate", "sample",
                     "status", "kappa", "success", "assumption1", "grid_point")
-# Plants per call of inertia_bounds: a fixed size (padded), so one compiled program serves every
-# chunk and a sample's m1, m2 do not depend on its chunk; memory ~ block * configurations * n^2.
-BOUNDS_BLOCK = 16
+
+
+def bounds_block(n: int) -> int:
+    """Plants per call of ``inertia_bounds``: each call compiles anew, so large blocks amortise it;
+    memory grows as block * configurations * n^2 (about +320 MB at n = 2 and n = 3). A plant's
+    m1, m2 do not depend on its block: each is a min / max (exact) over its own configurations."""
+    return 64 if n <= 2 else max(4, 288 // (n * n))
 
 
 def input_key(name: str) -> int:
@@ -69,10 +73,10 @@ def plant_inertia_bounds(system, thetas: np.ndarray, cache: dict) -> tuple[np.nd
     thetas = np.asarray(thetas, float)
     uniq, inverse = np.unique(thetas, axis=0, return_inverse=True)
     todo = [u for u in range(len(uniq)) if uniq[u].tobytes() not in cache]
-    for start in range(0, len(todo), BOUNDS_BLOCK):
-        rows = todo[start : start + BOUNDS_BLOCK]
-        block = uniq[rows + [rows[-1]] * (BOUNDS_BLOCK - len(rows))]
-        m1, m2 = inertia_bounds(system, thetas=block)
+    size = bounds_block(system.n)
+    for start in range(0, len(todo), size):
+        rows = todo[start : start + size]
+        m1, m2 = inertia_bounds(system, thetas=uniq[rows])
         for k, u in enumerate(rows):
             cache[uniq[u].tobytes()] = (float(m1[k]), float(m2[k]))
     pairs = np.array([cache[row.tobytes()] for row in uniq]).reshape(-1, 2)
