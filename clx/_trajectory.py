@@ -5,9 +5,10 @@ import abc
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 
-from ._misc import as_float_array, check_gain, sin
-from ._types import Array, JointVector, ScalarLike
+from ._misc import as_float_array, check_gain, is_concrete, sin
+from ._types import Array, Float, JointVector, ScalarLike
 
 
 def time_derivatives(fn, t: ScalarLike, order: int) -> tuple[Array, ...]:
@@ -63,3 +64,62 @@ class SinusoidRamp(AbstractTrajectory):
     def position(self, t):
         t = jnp.asarray(t, dtype=jnp.result_type(float))
         return self.amplitude * sin(self.frequency * t) * (1.0 - jnp.exp(-self.ramp * t**3))
+
+
+def _broadcast_field(name: str, value, shape: tuple[int, ...]) -> Array:
+    value = as_float_array(value)
+    try:
+        return jnp.broadcast_to(value, shape)
+    except ValueError:
+        raise ValueError(
+            f"MultiSine.{name} has shape {jnp.shape(value)}, which does not broadcast to the "
+            f"amplitude's shape {shape} (n joints x K sinusoids)"
+        ) from None
+
+
+class MultiSine(AbstractTrajectory):
+    """A sum of K sinusoids per joint, optionally started by the ``SinusoidRamp`` ramp::
+
+        q_d,i(t) = g(t) sum_k a_ik sin(w_ik t + phi_ik),   g(t) = 1 - exp(-c t^3)   (ramp=c)
+                                                            g(t) = 1                (ramp=None)
+
+    ``amplitude`` (rad or m), ``frequency`` (rad/s) and ``phase`` (rad) are ``(n, K)`` arrays;
+    ``frequency`` and ``phase`` may be given as anything that broadcasts to the amplitude's
+    shape (a scalar, a row of K per-sinusoid values, ...). All three are array fields, so they
+    can be sampled per run (build the trajectory inside ``jax.vmap``). With the ramp,
+    ``q_d(0) = q_d'(0) = q_d''(0) = 0`` for any phases (Assumption 1); without it
+    ``q_d'(0) = sum_k a_ik w_ik cos(phi_ik)``, in general not zero.
+    """
+
+    amplitude: Float[Array, "n K"]
+    frequency: Float[Array, "n K"]
+    phase: Float[Array, "n K"]
+    ramp: Array | None
+
+    def __init__(self, amplitude, frequency, phase=0.0, ramp=0.3):
+        self.amplitude = as_float_array(amplitude)
+        if self.amplitude.ndim != 2:
+            raise ValueError(
+                f"MultiSine.amplitude must be an (n, K) array (n joints x K sinusoids), got shape "
+                f"{self.amplitude.shape}; one sinusoid per joint is [[a1], [a2], ...]"
+            )
+        self.frequency = _broadcast_field("frequency", frequency, self.amplitude.shape)
+        self.phase = _broadcast_field("phase", phase, self.amplitude.shape)
+        self.ramp = None if ramp is None else as_float_array(ramp)
+
+    def __check_init__(self):
+        for name in ("amplitude", "frequency", "phase"):
+            value = getattr(self, name)
+            if is_concrete(value) and not np.all(np.isfinite(np.asarray(value))):
+                raise ValueError(f"MultiSine.{name} must be finite, got {np.asarray(value).tolist()}")
+        if is_concrete(self.frequency) and np.any(np.asarray(self.frequency) < 0):
+            raise ValueError(f"MultiSine.frequency must be >= 0 (rad/s), got {np.asarray(self.frequency).tolist()}")
+        if self.ramp is not None:
+            check_gain("ramp", self.ramp, allowed_ndim=(0,))
+
+    def position(self, t):
+        t = jnp.asarray(t, dtype=jnp.result_type(float))
+        q = jnp.sum(self.amplitude * sin(self.frequency * t + self.phase), axis=-1)
+        if self.ramp is None:
+            return q
+        return q * (1.0 - jnp.exp(-self.ramp * t**3))
