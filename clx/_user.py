@@ -273,7 +273,16 @@ def _trace_controller(ctrl: AbstractController, system, trajectory, m1, m2, sour
             f"control returns d state/dt {_describe_tree(d_state)}, which does not match the state from init "
             f"{_describe_tree(state)} (same structure and shapes needed)",
         )
-    value = traced("record_value", lambda m, d: ctrl.record_value(m, d))
+    # At a recording instant the simulation forms the desired signals without d/dt Y_d.
+    des_plain = Desired(des.qd, des.dqd, des.ddqd, des.Yd, None)
+    value = _call(
+        source,
+        "record_value",
+        lambda: ctrl.record_value(meas, des_plain),
+        *([(reads_dq, lambda: ctrl.record_value(meas_dq, des_plain))] if ofb else []),
+        ("reads Desired.dYd, which it is never given (None at the recording instants)",
+         lambda: ctrl.record_value(meas, des_rate)),
+    )
     if _shape(value) != ():
         raise UserCodeError(source, f"record_value returns shape {_shape(value)}, expected a scalar")
     Y_i = _call(

@@ -17,3 +17,4 @@ from ._gains import (
     from_gain_conditions as from_gain_conditions,
     ofb_gains as ofb_gains,
 )
+from ._user import UserCodeError as UserCodeError, check_user_controller as check_user_controller

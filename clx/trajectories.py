@@ -6,3 +6,4 @@ from ._trajectory import (
     SinusoidRamp as SinusoidRamp,
     time_derivatives as time_derivatives,
 )
+from ._user import check_user_trajectory as check_user_trajectory

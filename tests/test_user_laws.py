@@ -155,6 +155,13 @@ class _ProbeBase(clx.controllers.AbstractController):
             return tau, (state, state)
         return tau, des.Yd.T @ e
 
+    def record_value(self, meas, des):
+        if self.defect == "record_reads_dq":
+            return jnp.sum(meas.dq**2)
+        if self.defect == "record_reads_dyd":
+            return jnp.sum(des.dYd)
+        return jnp.zeros((), meas.q.dtype)
+
     def error_vector(self, state, q, dq, des, theta):
         return jnp.concatenate([des.qd - q, theta - state])
 
@@ -231,6 +238,8 @@ class NotALaw(eqx.Module):
         (FullStateProbe, {"defect": "kappa_shape"}, {}, r"kappa returns shape \(3,\), expected a scalar"),
         (FullStateProbe, {"defect": "reads_dyd"}, {}, r"control reads Desired\.dYd, but the law has needs_regressor_rate = False"),
         (OutputFeedbackProbe, {"defect": "reads_dq"}, {}, r"control reads Measurement\.dq, but the law has uses_velocity = False"),
+        (OutputFeedbackProbe, {"defect": "record_reads_dq"}, {}, r"record_value reads Measurement\.dq"),
+        (FullStateProbe, {"defect": "record_reads_dyd"}, {}, r"record_value reads Desired\.dYd, which it is never given"),
         (FullStateProbe, {"beta": [5.0, 5.0]}, {}, r"beta has shape \(2,\); the filters .* need a scalar"),
         (ConcreteOnlyProbe, {"gain": 1.0}, {"sampled": ["gain"]}, r"with \['gain'\] traced, as when they are sampled or swept"),
         (FullStateProbe, {"gain": 1.0}, {"sampled": ["kp"]}, r"sampled gain\(s\) \['kp'\] are not among the gains given"),
