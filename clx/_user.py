@@ -296,7 +296,12 @@ def _trace_controller(ctrl: AbstractController, system, trajectory, m1, m2, sour
     err_vec = _call(source, "error_vector", lambda: ctrl.error_vector(state, q, dq, des, system.theta))
     if len(_shape(err_vec) or ()) != 1:
         raise UserCodeError(source, f"error_vector returns shape {_shape(err_vec)}, expected a vector")
-    kappa = _call(source, "kappa", lambda: ctrl.kappa(m1, m2, n, p))
+    try:
+        kappa = ctrl.kappa(m1, m2, n, p)
+    except NotImplementedError:  # a law without such a constant: its certified rate is NaN
+        kappa = zero
+    except Exception as err:
+        raise UserCodeError(source, f"kappa fails with traced m1, m2: {_error_text(err)}") from err
     if jnp.shape(kappa) != ():
         raise UserCodeError(source, f"kappa returns shape {jnp.shape(kappa)}, expected a scalar")
     try:
