@@ -76,15 +76,16 @@ class MemoryCL(clx.controllers.AbstractController):
     def __check_init__(self):
         for name in ("alpha", "kp", "kr", "gamma", "k_theta", "forgetting", "beta"):
             value = getattr(self, name)
-            scalar = name in ("k_theta", "forgetting", "beta")
-            if jnp.ndim(value) > (0 if scalar else 1):
-                raise ValueError(f"MemoryCL.{name} must be a {'scalar' if scalar else 'scalar or vector'}, got shape {jnp.shape(value)}")
+            max_ndim = 0 if name in ("k_theta", "forgetting", "beta") else 1
+            if jnp.ndim(value) > max_ndim:
+                raise ValueError(f"MemoryCL.{name} must be a {'scalar' if max_ndim == 0 else 'scalar or vector'}, "
+                                 f"got shape {jnp.shape(value)}")
             if isinstance(value, jax.core.Tracer):  # sampled or swept: checked by the sampler
                 continue
             v = np.asarray(value)
-            positive = v >= 0 if name in ("k_theta", "forgetting") else v > 0
-            if not (np.all(np.isfinite(v)) and np.all(positive)):
-                raise ValueError(f"MemoryCL.{name} must be finite and {'>= 0' if name in ('k_theta', 'forgetting') else '> 0'}, got {v.tolist()}")
+            zero_ok = name in ("k_theta", "forgetting")
+            if not (np.all(np.isfinite(v)) and np.all(v >= 0 if zero_ok else v > 0)):
+                raise ValueError(f"MemoryCL.{name} must be finite and {'>= 0' if zero_ok else '> 0'}, got {v.tolist()}")
 
     def check_dims(self, n, p):
         for name, dim in (("alpha", n), ("kp", n), ("kr", n), ("gamma", p)):
