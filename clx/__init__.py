@@ -32,5 +32,6 @@ from ._metrics import (
     stack_floor as stack_floor,
     theorem_constant as theorem_constant,
 )
+from . import stats as stats
 from ._config import ConfigError as ConfigError, ExperimentConfig as ExperimentConfig, load_config as load_config
 from ._montecarlo import make_plan as make_plan, merge_results as merge_results, run_chunk as run_chunk, run_experiment as run_experiment
