@@ -57,24 +57,30 @@ def desired(system: AbstractSystem, trajectory: AbstractTrajectory, t, with_rate
     return Desired(qd=qd, dqd=dqd, ddqd=ddqd, Yd=Yd, dYd=dYd)
 
 
-def measure(controller: AbstractController, q, dq) -> Measurement:
+def measure(controller: AbstractController, q, dq, t=None, perturbation=None) -> Measurement:
     """The sensors: an output-feedback controller is never given the velocity."""
+    if perturbation is not None:  # sensor noise (clx._perturbation.Perturbation)
+        q, dq = perturbation.sensed(t, q, dq)
     return Measurement(q=q, dq=dq if controller.uses_velocity else None)
 
 
-def closed_loop(t, s: ClosedLoopState, args) -> tuple[ClosedLoopState, JointVector, Desired]:
+def closed_loop(t, s: ClosedLoopState, args, perturbation=None) -> tuple[ClosedLoopState, JointVector, Desired]:
     """Time derivative of the closed-loop state, with the torque and desired signals at ``t``."""
     system, controller, trajectory, cl = args
     des = desired(system, trajectory, t, controller.needs_regressor_rate)
-    tau, d_ctrl = controller.control(t, s.ctrl, measure(controller, s.q, s.dq), des, Filters(s.tau_f, s.Y_df), cl)
-    ddq = system.forward_dynamics(s.q, s.dq, tau)
+    meas = measure(controller, s.q, s.dq, t, perturbation)
+    tau, d_ctrl = controller.control(t, s.ctrl, meas, des, Filters(s.tau_f, s.Y_df), cl)
+    if perturbation is None:
+        ddq = system.forward_dynamics(s.q, s.dq, tau)
+    else:  # disturbance, Coulomb friction, parameter drift
+        ddq = perturbation.forward_dynamics(t, system, s.q, s.dq, tau)
     beta = controller.beta
     ds = ClosedLoopState(q=s.dq, dq=ddq, tau_f=beta * (tau - s.tau_f), Y_df=beta * (des.Yd - s.Y_df), ctrl=d_ctrl)
     return ds, tau, des
 
 
 def closed_loop_vector_field(t, s, args):
-    return closed_loop(t, s, args)[0]
+    return closed_loop(t, s, args[:4], *args[4:])[0]  # args[4]: the optional perturbation
 
 
 class Solution(eqx.Module):
@@ -170,6 +176,7 @@ def simulate(
     divergence_bound: float = 1e6,
     dt0: float | None = None,
     save_state: bool = False,
+    perturbation=None,
 ) -> Solution:
     """Simulate one closed-loop run from ``t = 0`` to ``t1``.
 
@@ -181,6 +188,7 @@ def simulate(
     numerical failure: ``Solution.status`` says ``ok``, ``max_steps`` or ``diverged``.
     ``t1``, tolerances and sizes are static (Python numbers); arrays may be traced, so
     ``jit``, ``vmap`` and ``grad`` compose with this function.
+    ``perturbation``: robustness inputs (``clx.Perturbation``); ``None`` skips them entirely.
     """
     t1 = float(t1)
     if not t1 > 0:
@@ -225,6 +233,7 @@ def simulate(
             float(divergence_bound),
             None if dt0 is None else float(dt0),
             bool(save_state),
+            perturbation,
         )
 
 
@@ -259,25 +268,25 @@ def _where(pred, a, b):
 @eqx.filter_jit
 def _simulate(
     system, controller, trajectory, stack, q0, dq0, theta_hat0, ts, sched: Schedule, t1, solver, rtol, atol,
-    max_steps, divergence_bound, dt0, save_state,
+    max_steps, divergence_bound, dt0, save_state, perturbation=None,
 ):
     n, p = system.n, system.p
     dtype = q0.dtype
     Y = stack_regressors(system, trajectory, stack, controller.beta, sched.num_windows)
     memory0 = StackMemory.empty(Y)
     des0 = desired(system, trajectory, 0.0, controller.needs_regressor_rate)
-    ctrl0 = controller.init(measure(controller, q0, dq0), des0, theta_hat0)
+    ctrl0 = controller.init(measure(controller, q0, dq0, 0.0, perturbation), des0, theta_hat0)
     state0 = ClosedLoopState(
         q=q0, dq=dq0, tau_f=jnp.zeros((n,), dtype), Y_df=jnp.zeros((n, p), dtype), ctrl=ctrl0
     )
 
     def outputs(t, s, args):
-        _, tau, des = closed_loop(t, s, args)
+        _, tau, des = closed_loop(t, s, args[:4], perturbation)
         out = dict(
             q=s.q,
             dq=s.dq,
             e=des.qd - s.q,
-            theta_hat=controller.theta_hat(s.ctrl, measure(controller, s.q, s.dq), des),
+            theta_hat=controller.theta_hat(s.ctrl, measure(controller, s.q, s.dq, t, perturbation), des),
             tau=tau,
             tau_f=s.tau_f,
             y_norm=jnp.linalg.norm(controller.error_vector(s.ctrl, s.q, s.dq, des, system.theta)),
@@ -308,7 +317,7 @@ def _simulate(
         ta, tb, kind, window, slot = x
         alive = status == Status.OK
         tb_run = jnp.where(alive, tb, ta)
-        args = (system, controller, trajectory, CLTerm.from_memory(memory))
+        args = (system, controller, trajectory, CLTerm.from_memory(memory), perturbation)
         sol = diffrax.diffeqsolve(
             term, solver, ta, tb_run, dt, _where(alive, state, state0), args=args,
             saveat=diffrax.SaveAt(t1=True), stepsize_controller=step_controller,
@@ -325,14 +334,13 @@ def _simulate(
         out = outputs(t_end, state, args)
         # Record U_i = tau_f(t_i): the segment ends exactly at t_i.
         des = desired(system, trajectory, tb, False)
+        meas = measure(controller, state.q, state.dq, tb, perturbation)
         recorded = memory.record(
             window,
             slot,
             state.tau_f,
-            controller.record_value(measure(controller, state.q, state.dq), des),
-            controller.record_regressor(
-                state.ctrl, Filters(state.tau_f, state.Y_df), measure(controller, state.q, state.dq)
-            ),
+            controller.record_value(meas, des),
+            controller.record_regressor(state.ctrl, Filters(state.tau_f, state.Y_df), meas),
         )
         memory = _where((status == Status.OK) & (kind == 0), recorded, memory)
         return (state, memory, status, t_end, steps, dt), out
