@@ -24,12 +24,20 @@ from ._stack import (
 )
 from ._metrics import (
     certified_rate as certified_rate,
+    certified_rate_after as certified_rate_after,
+    corrected_claim_metrics as corrected_claim_metrics,
+    error_norm_about as error_norm_about,
     fitted_rate as fitted_rate,
+    shifted_error_norm as shifted_error_norm,
+    stack_residuals as stack_residuals,
+    ultimate_bound as ultimate_bound,
     run_metrics as run_metrics,
     stack_fixed_point as stack_fixed_point,
     stack_floor as stack_floor,
     theorem_constant as theorem_constant,
 )
+from ._perturbation import Perturbation as Perturbation, PerturbationLevels as PerturbationLevels
+from . import stats as stats
 
 # Experiments live in clx.experiments; these three stay here for existing scripts.
 from . import experiments as experiments
