@@ -120,9 +120,16 @@ def _run(config, out, overrides, progress, process_index, process_count, in_proc
 @click.option("--chunk-timeout", type=float, default=None, metavar="SECONDS",
               help="also limit the wall time of one chunk (default: none; a worker that uses no CPU for 60 s is "
                    "taken for hung and replaced)")
-def run(config, out, overrides, progress, process_index, process_count, in_process, chunk_timeout):
+@click.option("--cluster", default=None, metavar="local:N | tcp://HOST:PORT",
+              help="schedule the chunks with Dask: N local worker processes, or a running scheduler "
+                   "(pip install 'clx[cluster]'; see docs/scaling.md)")
+def run(config, out, overrides, progress, process_index, process_count, in_process, chunk_timeout, cluster):
     """Run the Monte Carlo experiment of CONFIG (resumes when --out holds a partial run)."""
     _x64()
+    if cluster:
+        from ._cluster import run_cli
+
+        return print_summary(run_cli(config, out, overrides, progress, cluster))
     _run(config, out, overrides, progress, process_index, process_count, in_process, chunk_timeout)
 
 
