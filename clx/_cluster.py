@@ -16,10 +16,11 @@ setting). A chunk that still fails is reported by index while the others complet
 merged (a summary never covers part of an experiment) and ``ChunksFailed`` names the chunks. A rerun
 of the same command, like a rerun after an interrupted client, computes only the missing chunks.
 
-Compilation: every worker compiles the batched program once (then reuses it for its later chunks).
-With the persistent compilation cache on (``CLX_CACHE_DIR``, on a shared file system for several
-hosts), the first worker to need a program compiles it while the other workers of the same device
-kind wait, then load it from the cache instead of compiling it too.
+Compilation: the first worker to need the batched program traces, exports (``jax.export``) and
+compiles it, filling the persistent compilation cache (``CLX_CACHE_DIR``, on a shared file system
+for several hosts), and publishes the export on the scheduler; the other workers of the same
+device kind wait for it, then deserialize it and load the compiled program from the cache instead
+of tracing and compiling it again (see ``_program``). Every worker keeps it for its later chunks.
 
 Results equal a single-process run sample for sample: a chunk's inputs depend on the sample indices
 only and every worker runs the same program on the same chunk shape.
@@ -141,7 +142,8 @@ def connect(cluster, *, retries: int = 2, dashboard_address: str | None = ":8787
 # Worker side
 # ----------------------------------------------------------------------------------------------
 
-_PLANS: dict = {}  # (fingerprint, out) -> (plan, compile record) of this worker process
+_PLANS: dict = {}  # (fingerprint, out) -> plan, in this worker process
+_PROGRAMS: dict = {}  # program name -> compiled batch function, in this worker process
 _CACHE_HITS = [0]  # persistent-cache hits of this process (jax.monitoring)
 
 
@@ -161,33 +163,78 @@ def _setup_worker() -> None:
     _setup_worker.done = True
 
 
-def _compile_shared(plan) -> None:
-    """``plan.compiled()``, with the first worker compiling while the workers of the same device
-    kind wait for it and then load the program from the persistent cache."""
-    directory = cache_dir()
+def _in_dask_worker() -> bool:
     try:
-        import jax
-        from distributed import Event, Lock, get_worker
+        from distributed import get_worker
 
         get_worker()
-    except (ImportError, ValueError):  # not in a Dask worker
-        directory = None
-    if directory is None:
-        plan.compiled()
-        return
-    tag = repr((plan.cache_key(), jax.devices()[0].device_kind, jax.local_device_count(), str(directory)))
-    name = "clx-compile-" + hashlib.sha1(tag.encode()).hexdigest()[:16]
-    lock, compiled = Lock(name), Event(name)
-    while not compiled.is_set():
+        return True
+    except (ImportError, ValueError):
+        return False
+
+
+def _compile_exported(plan, exported):
+    """``exported`` (a ``jax.export.Exported`` of the batch function) compiled for the chunk shape;
+    XLA's part is loaded from the persistent compilation cache when another worker compiled it."""
+    import jax
+
+    example = plan.sample_inputs(plan.chunk_indices(0)[0])
+    return jax.jit(exported.call).lower(example).compile()
+
+
+def _program(plan) -> tuple[object, dict]:
+    """The batch function of ``plan`` compiled for its chunk shape, shared by the workers.
+
+    Tracing the batched program takes as long as compiling it, and JAX's persistent cache keeps
+    only the compiled part; so the first worker to need a program traces it, exports it
+    (``jax.export``), compiles it (filling the cache) and publishes the export on the scheduler;
+    the workers of the same device kind wait meanwhile, then deserialize it and load the compiled
+    program from the cache (a few seconds). A worker with several local devices, outside Dask, or
+    when exporting fails, compiles with ``plan.compiled()`` (sharded over its devices)."""
+    import jax
+
+    t0 = time.perf_counter()
+    hits = _CACHE_HITS[0]
+    tag = repr((plan.cache_key(), jax.__version__, jax.devices()[0].device_kind, jax.local_device_count()))
+    name = "clx-program-" + hashlib.sha1(tag.encode()).hexdigest()[:16]
+
+    def record(how, fn, **extra):
+        _PROGRAMS[name] = fn
+        took = time.perf_counter() - t0 - extra.get("wait_s", 0.0)  # the waiting is reported apart
+        return fn, dict(how=how, program_s=took, cache_hit=_CACHE_HITS[0] > hits, **extra)
+
+    if name in _PROGRAMS:
+        return _PROGRAMS[name], None
+    if jax.local_device_count() > 1 or not _in_dask_worker():
+        return record("compiled", plan.compiled())
+    from distributed import Event, Lock, Variable
+    from jax import export
+
+    lock, ready, shared = Lock(name), Event(name), Variable(name)
+    while not ready.is_set():
         if lock.acquire(blocking=False):  # a dead holder's lease expires, so a waiter takes over
+            blob = b""
             try:
-                plan.compiled()
+                example = plan.sample_inputs(plan.chunk_indices(0)[0])
+                try:
+                    exported = export.export(jax.jit(plan.batch_fn))(example)
+                    blob = bytes(exported.serialize())
+                except Exception as err:  # noqa: BLE001 (not exportable: every worker compiles)
+                    return record("compiled", plan.compiled(), export_error=repr(err)[:300])
+                return record("compiled", _compile_exported(plan, exported))
             finally:
-                compiled.set()
+                shared.set(blob)
+                ready.set()
                 lock.release()
-            return
-        compiled.wait(timeout=COMPILE_WAIT_POLL_S)
-    plan.compiled()
+        ready.wait(timeout=COMPILE_WAIT_POLL_S)
+    waited = time.perf_counter() - t0
+    try:
+        blob = shared.get(timeout=30)
+    except Exception:  # noqa: BLE001 (the holder failed before publishing)
+        blob = b""
+    if not blob:
+        return record("compiled", plan.compiled(), wait_s=waited)
+    return record("loaded", _compile_exported(plan, export.deserialize(bytearray(blob))), wait_s=waited)
 
 
 def _read_stats(out, c: int) -> dict:
@@ -202,21 +249,17 @@ def compute_chunk(config: dict, out: str, c: int) -> dict:
     local devices and return its stats (a chunk already saved is read back, not recomputed).
     The plan and its compiled program are kept for the worker's later chunks."""
     _setup_worker()
-    cfg = load_config(config)
-    key = (cfg.fingerprint(), out)
     if chunk_done(out, c):
         return dict(_read_stats(out, c), already_done=True, compile_time_s=0.0)
-    record = None
+    cfg = load_config(config)
+    key = (cfg.fingerprint(), out)
     if key not in _PLANS:
-        hits, t0 = _CACHE_HITS[0], time.perf_counter()
-        plan = make_plan(cfg, out)
-        _compile_shared(plan)
-        record = dict(compile_time_s=plan.compile_time_s, wait_and_compile_s=time.perf_counter() - t0,
-                      cache_hit=_CACHE_HITS[0] > hits)
         while len(_PLANS) >= 4:
             _PLANS.pop(next(iter(_PLANS)))
-        _PLANS[key] = plan
-    stats = run_chunk(_PLANS[key], c)
+        _PLANS[key] = make_plan(cfg, out)
+    plan = _PLANS[key]
+    fn, record = _program(plan)
+    stats = run_chunk(plan, c, executor=fn)
     try:
         from distributed import get_worker
 
@@ -224,7 +267,7 @@ def compute_chunk(config: dict, out: str, c: int) -> dict:
     except (ImportError, ValueError):
         worker = f"{platform.node()}:{os.getpid()}"
     stats.update(worker=worker, peak_rss_mb=peak_rss_mb(), compile=record,
-                 compile_time_s=record["compile_time_s"] if record else 0.0)
+                 compile_time_s=record["program_s"] if record else 0.0)
     return stats
 
 
@@ -257,9 +300,9 @@ def _gather(client, plan, todo, *, task, retries, bar, say) -> tuple[list, dict]
                 done.append(stats)
                 record = stats.get("compile")
                 if record:
-                    how = ("loaded the program from the cache" if record["cache_hit"] else "compiled the program")
-                    say(f"\nclx: worker {stats['worker']} {how} in {record['compile_time_s']:.1f} s "
-                        f"({record['wait_and_compile_s']:.1f} s with plan and waiting)")
+                    say(f"\nclx: worker {stats['worker']} {record['how']} the program in {record['program_s']:.1f} s"
+                        + (f" (waited {record['wait_s']:.1f} s)" if "wait_s" in record else "")
+                        + (" using the compilation cache" if record["cache_hit"] else ""))
                 bar.update(stats["n_valid"])
             else:
                 failed[c] = _reason(future)

@@ -3,8 +3,8 @@ single-process table; a worker killed mid-chunk is replaced and the table is com
 interrupted client resumes; a chunk that always fails is reported by index after its retries.
 
 The default tests share one 2-worker cluster (reached through its tcp:// address, as a remote
-scheduler is) and one compilation cache, warmed by the single-process reference run, so the
-workers load the program instead of compiling it. Small runs: 8 samples in chunks of 4, t1 = 1.5 s."""
+scheduler is): its first worker compiles the program, the other loads it, and both keep it for the
+later tests. Small runs: 8 samples in 4 chunks of 2, t1 = 1.5 s (one chunk shape, one program)."""
 
 import copy
 import json
@@ -30,7 +30,7 @@ BASE = {
     "name": "cluster-test",
     "seed": 5,
     "n_samples": 8,
-    "chunk_size": 4,
+    "chunk_size": 2,
     "t1": 1.5,
     "system": {"name": "two_link_planar"},
     "controller": {"name": "fsfb", "gains": {"alpha": 2.0, "kp": 20.0, "kr": 20.0, "gamma": 5.0}},
@@ -60,18 +60,16 @@ def chunk_stats(out, c):
         return json.loads(str(z["stats"]))
 
 
-def settled_chunks(out, quiet_s=3.0, timeout_s=60.0):
-    """The finished chunks, once tasks that were running when their client stopped are done."""
-    seen, since, start = None, time.monotonic(), time.monotonic()
-    while time.monotonic() - start < timeout_s:
-        now = ({int(p.stem.split("-")[1]) for p in (pathlib.Path(out) / "chunks").glob("chunk-*.parquet")},
-               len(list((pathlib.Path(out) / "chunks").glob(".*tmp*"))))
-        if now != seen:
-            seen, since = now, time.monotonic()
-        elif time.monotonic() - since > quiet_s and now[1] == 0:
-            break
-        time.sleep(0.2)
-    return seen[0]
+def settled_chunks(address, out, timeout_s=120.0):
+    """The finished chunks, once the tasks still running when their client stopped are done."""
+    from distributed import Client
+
+    with Client(address) as client:
+        start = time.monotonic()
+        while any(client.run(lambda dask_worker: len(dask_worker.state.all_running_tasks)).values()):
+            assert time.monotonic() - start < timeout_s
+            time.sleep(0.2)
+    return {int(p.stem.split("-")[1]) for p in (pathlib.Path(out) / "chunks").glob("chunk-*.parquet")}
 
 
 def assert_same_table(a, b):
@@ -92,37 +90,30 @@ def cache(tmp_path_factory):
 @pytest.fixture(scope="module")
 def reference(tmp_path_factory, cache):
     out = tmp_path_factory.mktemp("cluster") / "single"
-    mc.run_experiment(config(n_samples=16), out, progress=False)  # this process; fills the cache
+    mc.run_experiment(config(), out, progress=False)  # in this process
     return out
 
 
 @pytest.fixture(scope="module")
-def reference8(tmp_path_factory, reference):
-    out = tmp_path_factory.mktemp("cluster") / "single8"
-    mc.run_experiment(config(), out, progress=False)  # same program (same chunk shape)
-    return out
-
-
-@pytest.fixture(scope="module")
-def address(reference, reference8):
-    """A local cluster of 2 worker processes, started after the cache is warm; its tcp address."""
+def address(reference):
+    """A local cluster of 2 worker processes; its tcp address."""
     with cl.connect("local:2", retries=2, dashboard_address=None) as client:
         client.wait_for_workers(2)
         yield client.scheduler.address
 
 
-def test_two_workers_give_the_single_process_table(reference8, address, tmp_path):
+def test_two_workers_give_the_single_process_table(reference, address, tmp_path):
     out = cl.run_cluster(config(), tmp_path / "two", cluster=address, progress=False)
-    assert_same_table(table(out), table(reference8))
-    workers = {chunk_stats(out, c)["pid"] for c in range(2)}
-    assert len(workers) == 2  # one chunk on each worker process
-    assert os.getpid() not in workers
+    assert_same_table(table(out), table(reference))
+    workers = {chunk_stats(out, c)["pid"] for c in range(4)}
+    assert len(workers) == 2 and os.getpid() not in workers  # both worker processes computed chunks
     (session,) = sessions(out)
-    assert session["chunks_computed"] == 2 and session["failed_chunks"] == []
+    assert session["chunks_computed"] == 4 and session["failed_chunks"] == []
     records = [w["compile"] for w in session["workers"].values()]
-    assert all(r["cache_hit"] for r in records)  # loaded the reference's program from the shared cache
+    # one worker compiled the program, the other loaded it (export + compilation cache)
+    assert sorted(r["how"] for r in records) == ["compiled", "loaded"]
     manifest = json.loads((out / "manifest.json").read_text())
-    assert manifest["n_samples_total"] == 8 and manifest["chunks_computed"] == 2
+    assert manifest["n_samples_total"] == 8 and manifest["chunks_computed"] == 4
 
 
 def test_a_worker_killed_mid_chunk_is_replaced_and_the_table_is_complete(reference, address, tmp_path):
@@ -139,12 +130,12 @@ def test_a_worker_killed_mid_chunk_is_replaced_and_the_table_is_complete(referen
             os.kill(os.getpid(), signal.SIGKILL)
         return cl.compute_chunk(config_dict, out, c)
 
-    out = cl.run_cluster(config(n_samples=16), tmp_path / "killed", cluster=address, progress=False,
+    out = cl.run_cluster(config(), tmp_path / "killed", cluster=address, progress=False,
                          task=killed_once)
     assert marker.exists()  # the fault really fired
     assert chunk_stats(out, 1)["pid"] != int(marker.read_text())  # chunk 1 by another process
     t = table(out)
-    assert len(t) == 16 and t["sample"].is_unique
+    assert len(t) == 8 and t["sample"].is_unique
     assert_same_table(t, table(reference))
     assert not list((out / "chunks").glob(".*tmp*"))  # the killed write's leftover was cleaned
 
@@ -160,13 +151,13 @@ def test_an_interrupted_client_resumes_from_the_finished_chunks(reference, addre
 
     monkeypatch.setattr(tqdm, "update", interrupted)
     with pytest.raises(KeyboardInterrupt):
-        cl.run_cluster(config(n_samples=16), out, cluster=address, progress=False)
+        cl.run_cluster(config(), out, cluster=address, progress=False)
     monkeypatch.setattr(tqdm, "update", real_update)
     assert not (out / "summary.parquet").exists()
-    finished = settled_chunks(out)
+    finished = settled_chunks(address, out)
     assert 1 <= len(finished) < 4
     mtimes = {p: p.stat().st_mtime_ns for p in (out / "chunks").glob("chunk-*")}
-    cl.run_cluster(config(n_samples=16), out, cluster=address, progress=False)
+    cl.run_cluster(config(), out, cluster=address, progress=False)
     assert all(p.stat().st_mtime_ns == m for p, m in mtimes.items())  # finished chunks untouched
     last = sessions(out)[-1]
     assert last["chunks_resumed"] == len(finished) and last["chunks_computed"] == 4 - len(finished)
@@ -187,13 +178,13 @@ def test_a_chunk_that_always_fails_is_reported_and_the_others_complete(reference
 
     out = tmp_path / "fails"
     with pytest.raises(cl.ChunksFailed, match=r"\[2\]") as err:
-        cl.run_cluster(config(n_samples=16), out, cluster=address, progress=False, retries=1, task=chunk_2_fails)
+        cl.run_cluster(config(), out, cluster=address, progress=False, retries=1, task=chunk_2_fails)
     assert list(err.value.failed) == [2] and "injected failure" in err.value.failed[2]
     assert len(list(attempts.iterdir())) == 2  # tried once, retried once
     assert [mc.chunk_done(out, c) for c in range(4)] == [True, True, False, True]
     assert not (out / "summary.parquet").exists()  # nothing merged from an incomplete set
     assert sessions(out)[-1]["failed_chunks"] == [2]
-    cl.run_cluster(config(n_samples=16), out, cluster=address, progress=False)  # the fault is gone: resume
+    cl.run_cluster(config(), out, cluster=address, progress=False)  # the fault is gone: resume
     assert sessions(out)[-1]["chunks_computed"] == 1
     assert_same_table(table(out), table(reference))
 
@@ -236,8 +227,8 @@ def test_the_cli_on_a_fresh_cache_compiles_once_and_the_other_worker_loads(tmp_p
                             timeout=900, cwd=ROOT)
     assert single.returncode == 0, single.stderr[-4000:]
     (session,) = sessions(tmp_path / "dask")
-    records = sorted((w["compile"] for w in session["workers"].values()), key=lambda r: r["cache_hit"])
-    assert len(records) == 2 and [r["cache_hit"] for r in records] == [False, True]
+    records = sorted((w["compile"] for w in session["workers"].values()), key=lambda r: r["how"])
+    assert [(r["how"], r["cache_hit"]) for r in records] == [("compiled", False), ("loaded", True)]
     compiled, loaded = records
     assert loaded["compile_time_s"] < compiled["compile_time_s"]
     print(f"\ncompile {compiled['compile_time_s']:.1f} s, load on the second worker {loaded['compile_time_s']:.1f} s")
