@@ -174,12 +174,20 @@ def _in_dask_worker() -> bool:
 
 
 def _compile_exported(plan, exported):
-    """``exported`` (a ``jax.export.Exported`` of the batch function) compiled for the chunk shape;
-    XLA's part is loaded from the persistent compilation cache when another worker compiled it."""
+    """``exported`` (a ``jax.export.Exported`` of the batch function) compiled for the chunk shape
+    (loaded from the persistent compilation cache when another worker compiled it), and whether it was."""
     import jax
 
-    example = plan.sample_inputs(plan.chunk_indices(0)[0])
-    return jax.jit(exported.call).lower(example).compile()
+    lowered = jax.jit(exported.call).lower(plan.sample_inputs(plan.chunk_indices(0)[0]))
+    hits = _CACHE_HITS[0]
+    return lowered.compile(), _CACHE_HITS[0] > hits
+
+
+def _compile_plan(plan):
+    """``plan.compiled()`` (sharded over the local devices), and whether XLA's part came from the cache."""
+    plan.sample_inputs(plan.chunk_indices(0)[0])  # compiles the input sampler first, outside the count
+    hits = _CACHE_HITS[0]
+    return plan.compiled(), _CACHE_HITS[0] > hits
 
 
 def _program(plan) -> tuple[object, dict]:
@@ -194,19 +202,21 @@ def _program(plan) -> tuple[object, dict]:
     import jax
 
     t0 = time.perf_counter()
-    hits = _CACHE_HITS[0]
     tag = repr((plan.cache_key(), jax.__version__, jax.devices()[0].device_kind, jax.local_device_count()))
     name = "clx-program-" + hashlib.sha1(tag.encode()).hexdigest()[:16]
 
-    def record(how, fn, **extra):
+    def record(how, compiled, **extra):
+        fn, hit = compiled
+        while len(_PROGRAMS) >= 4:
+            _PROGRAMS.pop(next(iter(_PROGRAMS)))
         _PROGRAMS[name] = fn
         took = time.perf_counter() - t0 - extra.get("wait_s", 0.0)  # the waiting is reported apart
-        return fn, dict(how=how, program_s=took, cache_hit=_CACHE_HITS[0] > hits, **extra)
+        return fn, dict(how=how, program_s=took, cache_hit=hit, **extra)
 
     if name in _PROGRAMS:
         return _PROGRAMS[name], None
     if jax.local_device_count() > 1 or not _in_dask_worker():
-        return record("compiled", plan.compiled())
+        return record("compiled", _compile_plan(plan))
     from distributed import Event, Lock, Variable
     from jax import export
 
@@ -220,7 +230,7 @@ def _program(plan) -> tuple[object, dict]:
                     exported = export.export(jax.jit(plan.batch_fn))(example)
                     blob = bytes(exported.serialize())
                 except Exception as err:  # noqa: BLE001 (not exportable: every worker compiles)
-                    return record("compiled", plan.compiled(), export_error=repr(err)[:300])
+                    return record("compiled", _compile_plan(plan), export_error=repr(err)[:300])
                 return record("compiled", _compile_exported(plan, exported))
             finally:
                 shared.set(blob)
@@ -233,7 +243,7 @@ def _program(plan) -> tuple[object, dict]:
     except Exception:  # noqa: BLE001 (the holder failed before publishing)
         blob = b""
     if not blob:
-        return record("compiled", plan.compiled(), wait_s=waited)
+        return record("compiled", _compile_plan(plan), wait_s=waited)
     return record("loaded", _compile_exported(plan, export.deserialize(bytearray(blob))), wait_s=waited)
 
 
