@@ -230,7 +230,7 @@ def test_the_cli_on_a_fresh_cache_compiles_once_and_the_other_worker_loads(tmp_p
     records = sorted((w["compile"] for w in session["workers"].values()), key=lambda r: r["how"])
     assert [(r["how"], r["cache_hit"]) for r in records] == [("compiled", False), ("loaded", True)]
     compiled, loaded = records
-    assert loaded["compile_time_s"] < compiled["compile_time_s"]
-    print(f"\ncompile {compiled['compile_time_s']:.1f} s, load on the second worker {loaded['compile_time_s']:.1f} s")
+    assert loaded["program_s"] < compiled["program_s"]
+    print(f"\ncompile {compiled['program_s']:.1f} s, load on the second worker {loaded['program_s']:.1f} s")
     a, b = table(tmp_path / "single"), table(tmp_path / "dask")
     pd.testing.assert_frame_equal(a, b, check_exact=False, rtol=1e-12, atol=0)
