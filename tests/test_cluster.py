@@ -16,13 +16,13 @@ import sys
 import time
 
 import numpy as np
+import distributed  # noqa: F401 (the [cluster] extra; '.[dev]' installs it: fail, don't skip, without it)
 import pandas as pd
 import pytest
 
 from clx import _cluster as cl
 from clx import _montecarlo as mc
 
-pytest.importorskip("distributed", reason="the [cluster] extra (pip install -e '.[dev]' installs it)")
 mc.configure_xla_cpu()  # at collection, before any test starts jax's backend
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
