@@ -7,10 +7,13 @@ from ._simulate import (
     Solution as Solution,
     Status as Status,
     closed_loop as closed_loop,
+    SOLVERS as SOLVERS,
+    closed_loop_linear_part as closed_loop_linear_part,
     closed_loop_vector_field as closed_loop_vector_field,
     desired as desired,
     simulate as simulate,
 )
+from ._solver import ETDRK4 as ETDRK4, IMEXKenCarp as IMEXKenCarp, ModalOperator as ModalOperator, phi_functions as phi_functions
 from ._stack import (
     CLTerm as CLTerm,
     Refresh as Refresh,

@@ -23,7 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._controller import FSFB, AbstractController, Measurement, _inverse_range, _kappa
-from ._misc import as_float_array, check_dim, check_gain, gain_apply, is_concrete
+from ._misc import as_float_array, check_dim, check_gain, gain_apply, gain_matrix, is_concrete
 from ._system import AbstractSystem
 from ._types import Array, JointVector, ParamVector, Regressor
 
@@ -102,6 +102,9 @@ class SlotineLi(AbstractController):
 
     def theta_hat(self, state, meas, des):
         return state
+
+    def cl_gain(self, state):
+        return gain_matrix(self.gamma, state.shape[-1])
 
     def reference(self, q, dq, des) -> tuple[JointVector, JointVector, JointVector, JointVector]:
         """``(e, s, q_r', q_r'')``."""
@@ -231,6 +234,9 @@ class ICL(FSFB):
 
     def theta_hat(self, state, meas, des):
         return state.theta_hat
+
+    def cl_gain(self, state):
+        return ICLState(theta_hat=gain_matrix(self.gamma, state.theta_hat.shape[-1]), Z1=None, Z2=None)
 
     def control(self, t, state, meas, des, filters, cl):
         tau, d_theta_hat = super().control(t, state.theta_hat, meas, des, filters, cl)

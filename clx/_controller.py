@@ -11,7 +11,7 @@ from typing import ClassVar
 import equinox as eqx
 import jax.numpy as jnp
 
-from ._misc import affine, as_float_array, check_dim, check_gain, gain_apply, gain_eig_range
+from ._misc import affine, as_float_array, check_dim, check_gain, gain_apply, gain_eig_range, gain_matrix
 from ._stack import CLTerm
 from ._types import Array, JointVector, ParamVector, Regressor, Scalar
 
@@ -85,6 +85,15 @@ class AbstractController(eqx.Module):
     def check_dims(self, n: int, p: int) -> None:
         """Raise ValueError if a vector gain does not match the plant (called at trace time)."""
 
+    def cl_gain(self, state):
+        """Optional: where the CL term's linear part sits, for a solver that treats it exactly.
+
+        A pytree like ``state``: at the one leaf ``v`` whose rate contains
+        ``k_theta G sum_i Y_i^T (U_i - Y_i th)`` with ``th = v + (terms free of v)``, the
+        symmetric positive-definite ``p x p`` gain ``G``; ``None`` at every other leaf. The
+        default ``None``: the law exposes no structure and is integrated explicitly."""
+        return None
+
 
 def _kappa(position_gain, n, adaptation_gain_inverse_range, m1, m2) -> Scalar:
     kmin, kmax = gain_eig_range(position_gain, n)
@@ -142,6 +151,9 @@ class FSFB(AbstractController):
 
     def theta_hat(self, state, meas, des):
         return state
+
+    def cl_gain(self, state):
+        return gain_matrix(self.gamma, state.shape[-1])
 
     def _errors(self, meas, des):
         e = des.qd - meas.q
@@ -258,6 +270,9 @@ class OFBGradient(_AbstractOFB):
         e = des.qd - meas.q
         return gain_apply(self.gamma, des.Yd.T @ e) + state.psi
 
+    def cl_gain(self, state):
+        return SurrogateState(w=None, psi=gain_matrix(self.gamma, state.psi.shape[-1]))
+
     def control(self, t, state, meas, des, filters, cl):
         e, e_f, dw = self._surrogate(state.w, meas, des)
         th = gain_apply(self.gamma, des.Yd.T @ e) + state.psi
@@ -320,6 +335,9 @@ class OFBComposite(_AbstractOFB):
     def theta_hat(self, state, meas, des):
         e = des.qd - meas.q
         return state.P @ (des.Yd.T @ e) + state.psi
+
+    def cl_gain(self, state):
+        return CompositeState(w=None, psi=state.P, P=None)
 
     def control(self, t, state, meas, des, filters, cl):
         e, e_f, dw = self._surrogate(state.w, meas, des)

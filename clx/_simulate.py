@@ -15,6 +15,7 @@ import numpy as np
 from ._controller import AbstractController, Desired, Filters, Measurement
 from ._misc import as_float_array
 from ._rk import unrolled
+from ._solver import ETDRK4, IMEXKenCarp, cl_operator
 from ._stack import CLTerm, Schedule, Stack, StackMemory, lambda_min, schedule, stack_regressors
 from ._system import AbstractSystem
 from ._trajectory import AbstractTrajectory
@@ -134,21 +135,81 @@ def _rms_norm(tree) -> Scalar:
     return jnp.sqrt(_sum_squares(tree) / size)
 
 
-class _GuardedPID(diffrax.PIDController):
-    """PID step-size control that also ends the solve once an accepted state's norm reaches
-    ``bound`` (result ``event_occurred``, read as ``Status.DIVERGED``). Same semantics as a
-    boolean ``diffrax.Event`` on the accepted state, without the event's per-step machinery
-    (its condition call and the dense-output carry)."""
+class _GuardedController(diffrax.AbstractAdaptiveStepSizeController):
+    """PID step-size control (``pid``, by composition) that also ends the solve once an accepted
+    state's norm reaches ``bound`` (result ``event_occurred``, read as ``Status.DIVERGED``). Same
+    semantics as a boolean ``diffrax.Event`` on the accepted state, without the event's per-step
+    machinery (its condition call and the dense-output carry)."""
 
+    pid: diffrax.PIDController
     bound: float = 1e6
 
+    @property
+    def rtol(self):
+        return self.pid.rtol
+
+    @property
+    def atol(self):
+        return self.pid.atol
+
+    @property
+    def norm(self):
+        return self.pid.norm
+
+    def wrap(self, direction):
+        return _GuardedController(pid=self.pid.wrap(direction), bound=self.bound)
+
+    def init(self, terms, t0, t1, y0, dt0, args, func, error_order):
+        return self.pid.init(terms, t0, t1, y0, dt0, args, func, error_order)
+
     def adapt_step_size(self, t0, t1, y0, y1_candidate, args, y_error, error_order, controller_state):
-        keep, next_t0, next_t1, made_jump, state, result = super().adapt_step_size(
+        keep, next_t0, next_t1, made_jump, state, result = self.pid.adapt_step_size(
             t0, t1, y0, y1_candidate, args, y_error, error_order, controller_state
         )
         diverged = keep & _diverged(y1_candidate, self.bound)
         result = diffrax.RESULTS.where(diverged, diffrax.RESULTS.event_occurred, result)
         return keep, next_t0, next_t1, made_jump, state, result
+
+
+def closed_loop_linear_part(t, s: ClosedLoopState, args) -> ClosedLoopState:
+    """The CL term's linear block ``L`` of the closed loop at a segment's start, for ``ETDRK4``:
+    a ``ModalOperator`` at the controller-state leaf named by ``controller.cl_gain`` (``None``
+    elsewhere, and everywhere for a law that does not expose it)."""
+    _, controller, _, cl = args
+    gains = controller.cl_gain(s.ctrl)
+    if gains is None:
+        ctrl = jtu.tree_map(lambda _: None, s.ctrl)
+    else:
+        ctrl = jtu.tree_map(lambda G: cl_operator(controller.k_theta, G, cl.A), gains)
+    return ClosedLoopState(q=None, dq=None, tau_f=None, Y_df=None, ctrl=ctrl)
+
+
+SOLVERS = ("etdrk4", "kencarp5", "kencarp4", "tsit5")
+
+
+DEFAULT_SOLVER = "kencarp5"
+
+
+def resolve_solver(solver) -> diffrax.AbstractSolver:
+    """``None`` or ``"kencarp5"`` (the default): ``IMEXKenCarp`` with the closed loop's CL operator
+    implicit; ``"kencarp4"``, ``"etdrk4"``: the other structured solvers; ``"tsit5"``: explicit
+    Tsit5. A diffrax solver is used as given (explicit RK tableaus with unrolled stages); an
+    unbound ``IMEXKenCarp`` or ``ETDRK4`` gets the closed loop's operator."""
+    if solver is None or isinstance(solver, str):
+        name = DEFAULT_SOLVER if solver is None else solver.lower()
+        if name not in SOLVERS:
+            raise ValueError(f"solver must be one of {SOLVERS} or a diffrax solver, got {solver!r}")
+        if name == "etdrk4":
+            solver = ETDRK4()
+        elif name.startswith("kencarp"):
+            solver = IMEXKenCarp(variant=int(name[-1]))
+        else:
+            solver = diffrax.Tsit5()
+    if isinstance(solver, ETDRK4) and solver.linear_part is None:
+        return ETDRK4(linear_part=closed_loop_linear_part)
+    if isinstance(solver, IMEXKenCarp) and solver.linear_part is None:
+        return IMEXKenCarp(linear_part=closed_loop_linear_part, variant=solver.variant)
+    return unrolled(solver)
 
 
 def simulate(
@@ -163,7 +224,7 @@ def simulate(
     dq0=None,
     ts=None,
     n_save: int = 201,
-    solver: diffrax.AbstractSolver | None = None,
+    solver: diffrax.AbstractSolver | str | None = None,
     rtol: float = 1e-6,
     atol: float = 1e-8,
     max_steps: int = 100_000,
@@ -176,7 +237,8 @@ def simulate(
     ``q0``, ``theta_hat0``: initial joint positions and parameter estimate; ``dq0`` defaults to
     zero (Assumption 1; a non-zero value is a deliberate violation, flagged by
     ``Solution.assumption1``). ``ts``: save times (default ``n_save`` points on ``[0, t1]``).
-    ``solver``: any diffrax solver (default ``Tsit5``) with a PID step-size controller;
+    ``solver``: a name in ``clx.SOLVERS`` (default ``"kencarp5"``: ``clx.IMEXKenCarp``, the CL
+    term implicit, the rest explicit) or any diffrax solver, with a PID step-size controller;
     ``max_steps`` bounds each segment between recording instants. The run never raises on a
     numerical failure: ``Solution.status`` says ``ok``, ``max_steps`` or ``diverged``.
     ``t1``, tolerances and sizes are static (Python numbers); arrays may be traced, so
@@ -218,7 +280,7 @@ def simulate(
             ts,
             schedule(stack, t1),
             t1,
-            unrolled(diffrax.Tsit5() if solver is None else solver),
+            resolve_solver(solver),
             float(rtol),
             float(atol),
             int(max_steps),
@@ -287,7 +349,9 @@ def _simulate(
         return out
 
     term = diffrax.ODETerm(closed_loop_vector_field)
-    step_controller = _GuardedPID(rtol=rtol, atol=atol, norm=_rms_norm, bound=divergence_bound)
+    step_controller = _GuardedController(
+        pid=diffrax.PIDController(rtol=rtol, atol=atol, norm=_rms_norm), bound=divergence_bound
+    )
 
     # Segment boundaries: the recording instants and the save times, merged in time order.
     # Each segment is one diffeqsolve; at its end the state is saved and/or U_i recorded.
