@@ -13,7 +13,13 @@ from ._simulate import (
     desired as desired,
     simulate as simulate,
 )
-from ._solver import ETDRK4 as ETDRK4, IMEXKenCarp as IMEXKenCarp, ModalOperator as ModalOperator, phi_functions as phi_functions
+from ._solver import (
+    ETDRK4 as ETDRK4,
+    IMEXKenCarp as IMEXKenCarp,
+    ModalOperator as ModalOperator,
+    cl_operator as cl_operator,
+    phi_functions as phi_functions,
+)
 from ._stack import (
     CLTerm as CLTerm,
     Refresh as Refresh,

@@ -329,6 +329,7 @@ class Plan:
             system, ctrl, self.trajectory, self.stack, q0=inputs["q0"], theta_hat0=inputs["theta_hat0"],
             dq0=inputs["dq0"], t1=cfg.t1, ts=self.ts, rtol=cfg.solver.rtol, atol=cfg.solver.atol,
             max_steps=cfg.solver.max_steps, divergence_bound=cfg.solver.divergence_bound,
+            solver=cfg.solver.method,
         )
         e_norm = jnp.linalg.norm(sol.e, axis=-1)
         th_norm = jnp.linalg.norm(sol.theta_tilde, axis=-1)

@@ -1,0 +1,187 @@
+"""The structured solvers (IMEXKenCarp, ETDRK4): order of convergence on a problem with a known
+solution, phi functions against a matrix exponential, agreement with Tsit5 on every controller,
+the stiff cases, vmap against single runs, gradients against finite differences."""
+
+from typing import ClassVar
+
+import diffrax
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import scipy.linalg
+
+import clx
+from helpers import default_setup
+
+G = jnp.array([[2.0, 0.3, 0.0], [0.3, 1.0, 0.1], [0.0, 0.1, 0.5]])
+A = jnp.array([[5.0, 1.0, 0.0], [1.0, 2.0, 0.5], [0.0, 0.5, 1.0]])
+L = -G @ A  # "k_theta = 1": the operator the solvers take exactly / implicitly
+
+
+def _exact(t):
+    return dict(v=jnp.array([jnp.sin(t), jnp.cos(2 * t), jnp.exp(-t)]), w=jnp.array([jnp.sin(3 * t) + 1.0]))
+
+
+def _field(t, y, args):
+    """``v' = L v + 0.3 w^2 + g_v(t)``, ``w' = -w v_0 + g_w(t)``: a manufactured solution ``_exact``."""
+    ex = _exact(t)
+    dex = jax.jvp(_exact, (t,), (jnp.ones_like(t),))[1]
+    gv = dex["v"] - L @ ex["v"] - 0.3 * ex["w"] ** 2
+    gw = dex["w"] + ex["w"] * ex["v"][0]
+    return dict(v=L @ y["v"] + 0.3 * y["w"] ** 2 + gv, w=-y["w"] * y["v"][0] + gw)
+
+
+def _linear_part(t, y, args):
+    return dict(v=clx.cl_operator(1.0, G, A), w=None)
+
+
+SOLVERS = {
+    "kencarp5": (lambda: clx.IMEXKenCarp(linear_part=_linear_part, variant=5), 5),
+    "kencarp4": (lambda: clx.IMEXKenCarp(linear_part=_linear_part, variant=4), 4),
+    "etdrk4": (lambda: clx.ETDRK4(linear_part=_linear_part), 4),
+    "etdrk4_no_operator": (lambda: clx.ETDRK4(), 4),  # L = 0: classical RK4 4(3)
+}
+
+
+@pytest.mark.parametrize("name", list(SOLVERS))
+def test_order_of_convergence_by_fitted_slope(name):
+    make, order = SOLVERS[name]
+    t1 = 2.0
+    hs = np.array([0.1, 0.05, 0.025, 0.0125])
+
+    @jax.jit
+    def final_error(h):
+        sol = diffrax.diffeqsolve(
+            diffrax.ODETerm(_field), make(), 0.0, t1, h, _exact(jnp.asarray(0.0)),
+            stepsize_controller=diffrax.ConstantStepSize(), max_steps=200, saveat=diffrax.SaveAt(t1=True),
+        )
+        ex = _exact(jnp.asarray(t1))
+        return jnp.maximum(jnp.max(jnp.abs(sol.ys["v"][-1] - ex["v"])), jnp.max(jnp.abs(sol.ys["w"][-1] - ex["w"])))
+
+    errors = [float(final_error(jnp.asarray(h))) for h in hs]
+    slope = np.polyfit(np.log(hs), np.log(errors), 1)[0]
+    assert order - 0.35 < slope < order + 0.8, (name, slope, errors)
+
+
+def test_phi_functions_match_the_exponential_of_an_augmented_matrix():
+    zs = np.array([-700.0, -37.0, -3.0, -1.0, -0.999, -0.3, -1e-9, 0.0, 1e-7, 0.5, 0.9999, 1.0001, 2.0])
+    got = np.stack([np.asarray(x) for x in clx.phi_functions(jnp.asarray(zs))], axis=1)
+    for z, row in zip(zs, got):
+        M = np.zeros((4, 4))
+        M[0, 0], M[0, 1], M[1, 2], M[2, 3] = z, 1.0, 1.0, 1.0
+        expected = scipy.linalg.expm(M)[0]  # (e^z, phi1, phi2, phi3)
+        np.testing.assert_allclose(row, expected, rtol=1e-12, atol=1e-300, err_msg=f"z = {z}")
+
+
+def _controllers():
+    model = clx.systems.TwoLinkPlanar()
+    return {
+        "FSFB": clx.controllers.FSFB(),
+        "OFBGradient": clx.controllers.OFBGradient(),
+        "OFBComposite": clx.controllers.OFBComposite(),
+        "NoCL": clx.controllers.NoCL(),
+        "SlotineLi": clx.controllers.SlotineLi(model=model, k_theta=1.0),
+        "ICL": clx.controllers.ICL(model=model),
+    }
+
+
+def _run(ctrl, solver, t1=6.0, rtol=1e-10, q0=(0.4, -0.3), **kw):
+    system, traj, stack = default_setup()
+    return clx.simulate(system, ctrl, traj, stack, q0=jnp.array(q0), theta_hat0=jnp.zeros(5), t1=t1, n_save=7,
+                        solver=solver, rtol=rtol, atol=rtol * 1e-2, **kw)
+
+
+@pytest.mark.parametrize(
+    "name", ["FSFB", "OFBGradient", "OFBComposite", pytest.param("NoCL", marks=pytest.mark.slow),
+             pytest.param("SlotineLi", marks=pytest.mark.slow), pytest.param("ICL", marks=pytest.mark.slow)]
+)
+def test_agrees_with_tsit5_at_tight_tolerance(name):
+    ctrl = _controllers()[name]
+    ref = _run(ctrl, "tsit5")
+    sol = _run(ctrl, "kencarp5")
+    assert int(sol.status) == int(ref.status) == 0
+    # the CL term was active (stack recorded over 0.5-5 s) and the estimate moved
+    assert float(jnp.max(jnp.abs(ref.theta_hat[-1]))) > 0.1
+    for field in ("q", "dq", "theta_hat", "tau"):
+        r = np.asarray(getattr(ref, field))
+        np.testing.assert_allclose(getattr(sol, field), r, rtol=0, atol=1e-7 * max(1.0, np.abs(r).max()), err_msg=field)
+    np.testing.assert_allclose(sol.stack_U, ref.stack_U, rtol=0, atol=1e-7)
+
+
+class _PDOnly(clx.controllers.AbstractController):
+    """A law that exposes no CL structure (``cl_gain`` keeps its default ``None``): PD plus a
+    gradient estimate with the CL term, so the structured solver must run it explicitly."""
+
+    beta: jax.Array = eqx.field(converter=jnp.asarray, default=5.0)
+    k_theta: jax.Array = eqx.field(converter=jnp.asarray, default=1.0)
+    uses_velocity: ClassVar[bool] = True
+
+    def init(self, meas, des, theta_hat0):
+        return theta_hat0
+
+    def theta_hat(self, state, meas, des):
+        return state
+
+    def control(self, t, state, meas, des, filters, cl):
+        e, de = des.qd - meas.q, des.dqd - meas.dq
+        r = de + 2.0 * e
+        return des.Yd @ state + 20.0 * e + 20.0 * r, 5.0 * (des.Yd.T @ r + self.k_theta * cl(state))
+
+    def error_vector(self, state, q, dq, des, theta):
+        return jnp.concatenate([des.qd - q, theta - state])
+
+    def kappa(self, m1, m2, n, p):
+        return jnp.nan
+
+
+def test_a_law_without_structure_runs_on_the_explicit_path():
+    ctrl = _PDOnly()
+    system, _, _ = default_setup()
+    ops = clx.closed_loop_linear_part(0.0, _run(ctrl, "tsit5", t1=1.0, rtol=1e-8).final_state, (system, ctrl, None, None))
+    assert all(leaf is None for leaf in jax.tree_util.tree_leaves(ops, is_leaf=lambda x: x is None))
+    ref, sol = _run(ctrl, "tsit5", t1=1.0, rtol=1e-8), _run(ctrl, "kencarp5", t1=1.0, rtol=1e-8)
+    assert int(sol.status) == 0
+    np.testing.assert_allclose(sol.theta_hat, ref.theta_hat, atol=1e-6)
+
+
+def test_stiff_cl_gains_cost_few_more_steps():
+    """k_theta = 10 and Gamma x 10 (Tsit5: ~10x the steps) run to t1 with about the default's
+    step count (one compiled program: gains are array leaves)."""
+    run = lambda ctrl: _run(ctrl, "kencarp5", t1=8.0, rtol=1e-6)
+    base = run(clx.controllers.FSFB())
+    for ctrl in (clx.controllers.FSFB(k_theta=10.0), clx.controllers.FSFB(gamma=50.0)):
+        sol = run(ctrl)
+        assert clx.STATUS_NAMES[int(sol.status)] == "ok"
+        assert float(sol.t_end) == 8.0
+        assert int(sol.num_steps) <= 2 * int(base.num_steps), (int(sol.num_steps), int(base.num_steps))
+
+
+@pytest.mark.slow
+def test_damping_gains_at_ten_times_their_bounds_run_to_t1():
+    sol = _run(clx.controllers.FSFB(kn1=0.125, kn2=2.384), "kencarp5", t1=6.0, rtol=1e-6, max_steps=2_000_000)
+    assert clx.STATUS_NAMES[int(sol.status)] == "ok"
+
+
+def test_vmap_of_runs_equals_single_runs():
+    q0s = jnp.array([[0.4, -0.3], [-0.2, 0.5], [0.1, 0.1]])
+    run = lambda q0: _run(clx.controllers.OFBComposite(), "kencarp5", t1=6.0, rtol=1e-6, q0=q0)
+    batched = jax.vmap(run)(q0s)
+    for i in range(3):
+        single = run(q0s[i])
+        np.testing.assert_allclose(batched.theta_hat[i], single.theta_hat, rtol=1e-9, atol=1e-11)
+        assert int(batched.num_steps[i]) == int(single.num_steps)
+    assert float(jnp.max(jnp.abs(batched.q[0] - batched.q[1]))) > 1e-3
+
+
+def test_gradient_through_the_solver_matches_finite_differences():
+    def loss(kp):
+        sol = _run(clx.controllers.FSFB(kp=kp), "kencarp5", t1=3.0, rtol=1e-10)
+        return jnp.sum(sol.theta_tilde[-1] ** 2) + jnp.sum(sol.e[-1] ** 2)
+
+    g = float(jax.grad(loss)(jnp.asarray(20.0)))
+    d = 1e-3
+    fd = float((loss(jnp.asarray(20.0 + d)) - loss(jnp.asarray(20.0 - d))) / (2 * d))
+    assert abs(g) > 1e-6
+    np.testing.assert_allclose(g, fd, rtol=1e-4)
