@@ -164,18 +164,22 @@ def setup(controller: str = "FSFB"):
     return traj, stack, ctrl
 
 
-def one_run_fn(controller: str = "FSFB", *, rtol=RTOL, atol=ATOL, max_steps=100_000, full_state=False):
-    """``(q0, theta) -> final state summary`` of one clx run (traceable)."""
+def one_run_fn(controller: str = "FSFB", *, rtol=RTOL, atol=ATOL, max_steps=100_000, full_state=False, solver=None,
+               gains=None):
+    """``(q0, theta) -> final state summary`` of one clx run (traceable). ``solver``: a name in
+    ``clx.SOLVERS`` (``None``: clx's default); ``gains``: FSFB-style overrides (stiff cases)."""
     import jax.numpy as jnp
 
     import clx
 
     traj, stack, ctrl = setup(controller)
+    if gains:
+        ctrl = getattr(clx.controllers, controller)(**gains)
 
     def run(q0, theta):
         system = clx.systems.TwoLinkPlanar(theta=theta)
         sol = clx.simulate(system, ctrl, traj, stack, q0=q0, theta_hat0=jnp.zeros(5), t1=T1, n_save=2,
-                           rtol=rtol, atol=atol, max_steps=max_steps)
+                           rtol=rtol, atol=atol, max_steps=max_steps, solver=solver)
         out = dict(q=sol.q[-1], dq=sol.dq[-1], theta_hat=sol.theta_hat[-1], status=sol.status, num_steps=sol.num_steps)
         if full_state:
             out["final_state"] = sol.final_state
@@ -240,11 +244,11 @@ def _on(device, x: dict) -> dict:
     return {k: jax.device_put(v, device) for k, v in x.items()}
 
 
-def bench_vmap(controller: str, x: dict, n: int, device, repeats: int) -> dict:
+def bench_vmap(controller: str, x: dict, n: int, device, repeats: int, solver=None) -> dict:
     import jax
 
     xs = _on(device, {k: v[:n] for k, v in x.items()})
-    fn = jax.jit(batch_fn(controller))
+    fn = jax.jit(batch_fn(controller, solver=solver))
     t0 = time.perf_counter()
     compiled = fn.lower(xs).compile()
     compile_s = time.perf_counter() - t0
@@ -253,7 +257,8 @@ def bench_vmap(controller: str, x: dict, n: int, device, repeats: int) -> dict:
     with PeakRSS() as mem:
         wall, out = timed(compiled, xs, repeats=max(1, repeats))
     status = np.asarray(out["status"])
-    return dict(controller=controller, n=n, devices=1, compile_s=compile_s, wall_s=wall, runs_per_s=n / wall,
+    return dict(controller=controller, solver=solver or "default", n=n, devices=1, compile_s=compile_s, wall_s=wall,
+                runs_per_s=n / wall,
                 per_run_ms=1e3 * wall / n, steps_mean=float(np.mean(np.asarray(out["num_steps"]))),
                 ok=int(np.sum(status == 0)), peak_rss_mib=mem.peak_mib, out=out)
 
@@ -320,6 +325,50 @@ def bench_ceiling(x: dict, n: int, device, n_acc: int, clx_finals: np.ndarray | 
     return dict(n=n, h=chosen, steps=num_steps(stack, T1, chosen), clx_max_abs_error=clx_err,
                 rk4_max_abs_error=next(t["max_abs_error"] for t in tried if t["h"] == chosen), tried=tried,
                 compile_s=compile_s, wall_s=wall, runs_per_s=n / wall, per_run_ms=1e3 * wall / n, n_acc=n_acc)
+
+
+STIFF_CASES = {"default": {}, "k_theta = 10": {"k_theta": 10.0}, "Gamma x 10": {"gamma": 50.0}}
+
+
+def bench_solvers(x: dict, n_acc: int, device) -> dict:
+    """Median steps and max final-state error (vs Tsit5 at rtol 1e-12) per solver at rtol 1e-6,
+    and the steps of the stiff cases, on the first ``n_acc`` runs."""
+    import jax
+
+    xa = _on(device, {k: v[:n_acc] for k, v in x.items()})
+    ref = state_vector(jax.jit(batch_fn("FSFB", rtol=1e-12, atol=1e-14, max_steps=1_000_000, solver="tsit5"))(xa))
+    out = dict(n_runs=n_acc, rows=[])
+    for solver in ("tsit5", "kencarp5", "kencarp4", "etdrk4"):
+        for case, gains in STIFF_CASES.items():
+            o = jax.jit(batch_fn("FSFB", solver=solver, gains=gains, max_steps=1_000_000))(xa)
+            row = dict(solver=solver, case=case, steps_median=float(np.median(np.asarray(o["num_steps"]))),
+                       ok=int(np.sum(np.asarray(o["status"]) == 0)))
+            if case == "default":
+                row["max_abs_error"] = float(np.max(np.abs(state_vector(o) - ref)))
+            out["rows"].append(row)
+            say(f"  {solver} {case}: {row['steps_median']:.0f} steps" + (
+                f", final error {row['max_abs_error']:.2g}" if "max_abs_error" in row else ""))
+    return out
+
+
+def bench_peers(x: dict, n_runs: int) -> dict:
+    try:
+        from benchmarks import numba_model
+    except ImportError as err:  # pragma: no cover
+        return dict(error=str(err))
+    if numba_model.numba is None:
+        return dict(error="numba is not installed")
+    out = dict(numbalsoda="numbalsoda does not build here (no Fortran compiler, no wheel for this platform)"
+               if numba_model.numbalsoda is None else "installed")
+    methods = ["LSODA", "RK45"] + (["numbalsoda"] if numba_model.numbalsoda is not None else [])
+    q0s, thetas = np.asarray(x["q0"][:n_runs]), np.asarray(x["theta"][:n_runs])
+    for m in methods:
+        r = numba_model.peer_throughput(q0s, thetas, m, t1=T1, stack_times=STACK_TIMES, rtol=RTOL, atol=ATOL)
+        r.pop("finals")
+        out[m] = r
+        say(f"  numba RHS + {m}: {r['runs_per_s']:.1f} runs/s on {r['processes']} processes "
+            f"({1e3 * r['per_run_s_one_core']:.0f} ms per run per core), {r['steps_mean'] or 0:.0f} steps")
+    return out
 
 
 def compile_probe(n: int, cache: str | None) -> dict:
@@ -415,6 +464,18 @@ def full(args) -> dict:
             single = next((v for v in res["vmap"] if v["controller"] == "FSFB" and v["n"] == n), None)
             res["sharded"].append(r)
             say(f"  compile {r['compile_s']:.1f} s, {r['wall_s']:.2f} s warm, {r['runs_per_s']:.1f} runs/s")
+
+    say(f"solvers: steps, accuracy and stiff cases ({args.acc_runs} runs), explicit Tsit5 rows at N = {args.tsit5_sizes}")
+    res["solvers"] = bench_solvers(x, args.acc_runs, dev0)
+    res["vmap_tsit5"] = []
+    for n in [int(v) for v in args.tsit5_sizes.split(",") if v]:
+        r = bench_vmap("FSFB", x, n, dev0, repeats=3 if n <= 256 else 1, solver="tsit5")
+        r.pop("out")
+        res["vmap_tsit5"].append(r)
+        say(f"  tsit5 N = {n}: {r['runs_per_s']:.1f} runs/s, {r['steps_mean']:.0f} steps/run")
+
+    say(f"scipy peers with a numba-compiled RHS, one process per core, {args.peer_runs} runs each")
+    res["peers"] = bench_peers(x, args.peer_runs)
 
     say("RK4 fused-scan ceiling at matched accuracy")
     res["ceiling"] = bench_ceiling(x, args.ceiling_n, dev0, args.acc_runs, None)
@@ -527,6 +588,54 @@ def _fmt(x, d=1):
     return "-" if x is None else f"{x:,.{d}f}"
 
 
+def report_solvers(res: dict, sc: float) -> list[str]:
+    """The solver comparison and the numba peers (sections absent from older results.json)."""
+    L = []
+    sv = res.get("solvers")
+    if sv:
+        L.append(f"## Solvers (FSFB, {sv['n_runs']} runs; error: max final (q, q', theta_hat) difference against "
+                 "Tsit5 at rtol 1e-12)\n")
+        L.append("| solver | steps/run (median) | final error at rtol 1e-6 | k_theta = 10 steps | Gamma x 10 steps |")
+        L.append("|---|---:|---:|---:|---:|")
+        rows = {(r["solver"], r["case"]): r for r in sv["rows"]}
+        for solver in dict.fromkeys(r["solver"] for r in sv["rows"]):
+            d = rows[(solver, "default")]
+            cells = [f"{rows[(solver, c)]['steps_median']:.0f} ({rows[(solver, c)]['steps_median'] / d['steps_median']:.2f}x)"
+                     for c in ("k_theta = 10", "Gamma x 10")]
+            L.append(f"| {solver} | {d['steps_median']:.0f} | {d['max_abs_error']:.2g} | {cells[0]} | {cells[1]} |")
+        L.append("")
+    rows = res.get("vmap_tsit5") or []
+    if rows:
+        default = {r["n"]: r for r in res["vmap"] if r["controller"] == "FSFB"}
+        L.append("Explicit Tsit5 against the default solver, same run, 1 device:\n")
+        L.append("| N | Tsit5 runs/s | default runs/s | ratio | Tsit5 steps | default steps |")
+        L.append("|---:|---:|---:|---:|---:|---:|")
+        for r in rows:
+            d = default.get(r["n"])
+            if d:
+                L.append(f"| {r['n']} | {_fmt(r['runs_per_s'])} | {_fmt(d['runs_per_s'])} | "
+                         f"{d['runs_per_s'] / r['runs_per_s']:.2f} | {r['steps_mean']:.0f} | {d['steps_mean']:.0f} |")
+        L.append("")
+    peers = res.get("peers")
+    if peers:
+        L.append("## Strong peers: numba-compiled RHS under scipy, one process per core (`benchmarks/numba_model.py`)\n")
+        if "error" in peers:
+            L.append(f"Not run: {peers['error']}.\n")
+        else:
+            best = max((v["runs_per_s"] for k, v in peers.items() if isinstance(v, dict)), default=None)
+            clx_best = max([r["runs_per_s"] for r in res.get("sharded", [])] +
+                           [r["runs_per_s"] for r in res["vmap"] if r["controller"] == "FSFB"])
+            L.append("| peer | processes | runs/s (all cores) | ms per run per core | steps/run | x scipy loop |")
+            L.append("|---|---:|---:|---:|---:|---:|")
+            for k, v in peers.items():
+                if isinstance(v, dict):
+                    L.append(f"| numba RHS + {k} | {v['processes']} | {_fmt(v['runs_per_s'])} | "
+                             f"{_fmt(1e3 * v['per_run_s_one_core'])} | {v['steps_mean'] or 0:.0f} | {_fmt(v['runs_per_s'] / sc)} |")
+            L.append(f"\nnumbalsoda: {peers['numbalsoda']}. Best clx row of this run: {_fmt(clx_best)} runs/s, "
+                     f"{clx_best / best:.1f}x the best peer.\n")
+    return L
+
+
 def report(res: dict) -> str:
     m = res["machine"]
     sc = res["scipy"]["runs_per_s"]
@@ -574,6 +683,7 @@ def report(res: dict) -> str:
              f"RK4's at h = {c['h']}: {c['rk4_max_abs_error']:.2e}. Tried: "
              + ", ".join(f"h = {t['h']}: {t['max_abs_error']:.1e}" for t in c["tried"]) + ".\n")
 
+    L.extend(report_solvers(res, sc))
     L.append("## All three controllers (clx vmap, 1 device, warm)\n")
     L.append("| controller | N | runs/s | ms per run | x scipy (FSFB) | steps/run | compile (s) | peak RSS (MiB) |")
     L.append("|---|---:|---:|---:|---:|---:|---:|---:|")
@@ -658,6 +768,8 @@ def main(argv=None):
     p.add_argument("--acc-runs", type=int, default=8, help="runs for the accuracy match of the RK4 ceiling")
     p.add_argument("--probe-n", type=int, default=4096, help="batch size of the compile-cache probe")
     p.add_argument("--no-probe", action="store_true")
+    p.add_argument("--tsit5-sizes", default="256,4096", help="FSFB batch sizes also run with explicit Tsit5")
+    p.add_argument("--peer-runs", type=int, default=32, help="runs of each numba+scipy peer (split over the cores)")
     p.add_argument("--quick", action="store_true", help="smoke test: small sizes, written to a temporary folder")
     p.add_argument("--report-only", action="store_true", help="rewrite RESULTS.md and scaling.png from results.json")
     pp = sub.add_parser("compile-probe", help="(internal) compile timing in a fresh process")
@@ -690,6 +802,7 @@ def main(argv=None):
     if args.quick:
         args.sizes, args.other_sizes, args.shard_sizes = "1,16", "16", "16"
         args.scipy_runs, args.loop_runs, args.ceiling_n, args.acc_runs, args.probe_n = 1, 2, 16, 2, 16
+        args.tsit5_sizes, args.peer_runs = "16", 2
         if args.out == str(HERE):
             args.out = tempfile.mkdtemp(prefix="clx-bench-")
     full(args)
