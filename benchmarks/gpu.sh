@@ -9,7 +9,9 @@
 # and jax[cuda12] from the package registry (version $CLX_JAX_VERSION, default the one the CPU
 # figures were measured with), prints the card, then runs `python -m benchmarks.bench` with the
 # GPU as device 0 (the vmap rows) and every visible GPU for the sharded rows. The scipy baseline
-# still runs on the host CPU. Arguments are passed to benchmarks/bench.py.
+# and the numba+scipy peers still run on the host CPU. The clx rows use the default solver
+# (IMEXKenCarp, "kencarp5"); the solver section and the --tsit5-sizes rows run the explicit
+# Tsit5 beside it in the same run. Arguments are passed to benchmarks/bench.py.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -22,7 +24,7 @@ if [ ! -x "$VENV/bin/python" ]; then
     "$PY" -m venv "$VENV"
 fi
 "$VENV/bin/python" -m pip install --quiet --upgrade pip
-"$VENV/bin/python" -m pip install --quiet -e '.[dev]' "jax[cuda12]==${JAX_VERSION}"
+"$VENV/bin/python" -m pip install --quiet -e '.[dev,bench]' "jax[cuda12]==${JAX_VERSION}"
 
 if command -v nvidia-smi >/dev/null 2>&1; then
     nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv

@@ -45,9 +45,17 @@ class ModalOperator(eqx.Module):
     mu: Float[Array, " p"]
     V_inv: Float[Array, "p p"]
 
+    def to_modal(self, x: Float[Array, " p"]) -> Float[Array, " p"]:
+        """``V^-1 x``, as a broadcast product and sum: under ``vmap`` a batched ``dot`` of these
+        tiny matrices is not fused by XLA:CPU, the elementwise form is."""
+        return jnp.sum(self.V_inv * x[..., None, :], axis=-1)
+
+    def from_modal(self, z: Float[Array, " p"]) -> Float[Array, " p"]:
+        return jnp.sum(self.V * z[..., None, :], axis=-1)
+
     def apply(self, weights: Float[Array, " p"], x: Float[Array, " p"]) -> Float[Array, " p"]:
         """``V diag(weights) V^-1 x``."""
-        return self.V @ (weights * (self.V_inv @ x))
+        return self.from_modal(weights * self.to_modal(x))
 
 
 def cl_operator(k_theta, G: Float[Array, "p p"], A: Float[Array, "p p"]) -> ModalOperator:
@@ -239,20 +247,28 @@ class IMEXKenCarp(diffrax.AbstractAdaptiveSolver):
             return leafwise(lambda op, yi: jnp.zeros_like(yi) if op is None else op.apply(op.mu, yi), y)
 
         def solve(gamma, x):
-            """``(I - h gamma L)^-1 x``."""
-            return leafwise(lambda op, xi: xi if op is None else op.apply(1.0 / (1.0 - h * gamma * op.mu), xi), x)
+            """``Y = (I - h gamma L)^-1 x`` and ``L Y``, from one modal transform of ``x``."""
+
+            def one(op, xi):
+                if op is None:
+                    return xi, jnp.zeros_like(xi)
+                z = op.to_modal(xi)
+                w = 1.0 / (1.0 - h * gamma * op.mu)
+                return op.from_modal(w * z), op.from_modal(op.mu * w * z)
+
+            pairs = leafwise(one, x)
+            is_pair = lambda v: isinstance(v, tuple)
+            return (jtu.tree_map(lambda v: v[0], pairs, is_leaf=is_pair), jtu.tree_map(lambda v: v[1], pairs, is_leaf=is_pair))
 
         def combine(coefficients, fs):
             pairs = [(float(c), f) for c, f in zip(coefficients, fs) if float(c) != 0.0]
             return jtu.tree_map(lambda *xs: sum(c * x for (c, _), x in zip(pairs, xs)), *[f for _, f in pairs])
 
-        def stage_rates(t, y):
-            f_implicit = linear(y)
-            f_explicit = jtu.tree_map(lambda a, b: a - b, terms.vf(t, y, args), f_implicit)
-            return f_explicit, f_implicit
+        def explicit_rate(t, y, f_implicit):
+            return jtu.tree_map(lambda a, b: a - b, terms.vf(t, y, args), f_implicit)
 
-        fE, fI = stage_rates(t0, y0)
-        explicit_rates, implicit_rates = [fE], [fI]
+        fI = linear(y0)
+        explicit_rates, implicit_rates = [explicit_rate(t0, y0, fI)], [fI]
         for i, c in enumerate(explicit.c):
             rhs = jtu.tree_map(
                 lambda y, a, b: y + h * (a + b),
@@ -260,9 +276,8 @@ class IMEXKenCarp(diffrax.AbstractAdaptiveSolver):
                 combine(explicit.a_lower[i], explicit_rates),
                 combine(implicit.a_lower[i], implicit_rates),
             )
-            y_stage = solve(float(implicit.a_diagonal[i + 1]), rhs)
-            fE, fI = stage_rates(t0 + float(c) * h, y_stage)
-            explicit_rates.append(fE)
+            y_stage, fI = solve(float(implicit.a_diagonal[i + 1]), rhs)
+            explicit_rates.append(explicit_rate(t0 + float(c) * h, y_stage, fI))
             implicit_rates.append(fI)
         totals = [jtu.tree_map(lambda a, b: a + b, e, i) for e, i in zip(explicit_rates, implicit_rates)]
         y1 = jtu.tree_map(lambda y, d: y + h * d, y0, combine(explicit.b_sol, totals))
