@@ -46,12 +46,11 @@ class ModalOperator(eqx.Module):
     V_inv: Float[Array, "p p"]
 
     def to_modal(self, x: Float[Array, " p"]) -> Float[Array, " p"]:
-        """``V^-1 x``, as a broadcast product and sum: under ``vmap`` a batched ``dot`` of these
-        tiny matrices is not fused by XLA:CPU, the elementwise form is."""
-        return jnp.sum(self.V_inv * x[..., None, :], axis=-1)
+        """``V^-1 x`` (a broadcast product-and-sum form measured 1.3x slower under vmap)."""
+        return self.V_inv @ x
 
     def from_modal(self, z: Float[Array, " p"]) -> Float[Array, " p"]:
-        return jnp.sum(self.V * z[..., None, :], axis=-1)
+        return self.V @ z
 
     def apply(self, weights: Float[Array, " p"], x: Float[Array, " p"]) -> Float[Array, " p"]:
         """``V diag(weights) V^-1 x``."""
@@ -243,43 +242,45 @@ class IMEXKenCarp(diffrax.AbstractAdaptiveSolver):
         def leafwise(fn, *trees):
             return jtu.tree_map(fn, ops, *trees, is_leaf=_is_op_leaf)
 
-        def linear(y):
-            return leafwise(lambda op, yi: jnp.zeros_like(yi) if op is None else op.apply(op.mu, yi), y)
+        def combine(coefficients, fs):
+            pairs = [(float(c), f) for c, f in zip(coefficients, fs) if float(c) != 0.0]
+            return jtu.tree_map(lambda *xs: sum(c * x for (c, _), x in zip(pairs, xs)), *[f for _, f in pairs])
+
+        # Stored per stage: the full rate f_j and, at the operator leaves only, L Y_j. With the
+        # same b for both parts, y1 = y0 + h sum_j b_j f_j; a stage's right-hand side is
+        # y0 + h sum_j aE_ij f_j, plus h sum_j (aI_ij - aE_ij) L Y_j at the operator leaves.
+        def stage_rhs(i):
+            explicit_part = combine(explicit.a_lower[i], rates)
+            coefficients = [float(ai) - float(ae) for ai, ae in zip(implicit.a_lower[i], explicit.a_lower[i])]
+
+            def one(op, y, e, *lys):
+                if op is None:
+                    return y + h * e
+                return y + h * (e + sum(c * ly for c, ly in zip(coefficients, lys) if c != 0.0))
+
+            return leafwise(one, y0, explicit_part, *linear_rates)
 
         def solve(gamma, x):
-            """``Y = (I - h gamma L)^-1 x`` and ``L Y``, from one modal transform of ``x``."""
+            """``Y = (I - h gamma L)^-1 x`` and ``L Y`` at the operator leaves (``None`` elsewhere)."""
 
             def one(op, xi):
                 if op is None:
-                    return xi, jnp.zeros_like(xi)
+                    return xi, None
                 z = op.to_modal(xi)
                 w = 1.0 / (1.0 - h * gamma * op.mu)
                 return op.from_modal(w * z), op.from_modal(op.mu * w * z)
 
             pairs = leafwise(one, x)
             is_pair = lambda v: isinstance(v, tuple)
-            return (jtu.tree_map(lambda v: v[0], pairs, is_leaf=is_pair), jtu.tree_map(lambda v: v[1], pairs, is_leaf=is_pair))
+            return (jtu.tree_map(lambda v: v[0], pairs, is_leaf=is_pair),
+                    jtu.tree_map(lambda v: v[1], pairs, is_leaf=is_pair))
 
-        def combine(coefficients, fs):
-            pairs = [(float(c), f) for c, f in zip(coefficients, fs) if float(c) != 0.0]
-            return jtu.tree_map(lambda *xs: sum(c * x for (c, _), x in zip(pairs, xs)), *[f for _, f in pairs])
-
-        def explicit_rate(t, y, f_implicit):
-            return jtu.tree_map(lambda a, b: a - b, terms.vf(t, y, args), f_implicit)
-
-        fI = linear(y0)
-        explicit_rates, implicit_rates = [explicit_rate(t0, y0, fI)], [fI]
+        rates = [terms.vf(t0, y0, args)]
+        linear_rates = [leafwise(lambda op, yi: None if op is None else op.apply(op.mu, yi), y0)]
         for i, c in enumerate(explicit.c):
-            rhs = jtu.tree_map(
-                lambda y, a, b: y + h * (a + b),
-                y0,
-                combine(explicit.a_lower[i], explicit_rates),
-                combine(implicit.a_lower[i], implicit_rates),
-            )
-            y_stage, fI = solve(float(implicit.a_diagonal[i + 1]), rhs)
-            explicit_rates.append(explicit_rate(t0 + float(c) * h, y_stage, fI))
-            implicit_rates.append(fI)
-        totals = [jtu.tree_map(lambda a, b: a + b, e, i) for e, i in zip(explicit_rates, implicit_rates)]
-        y1 = jtu.tree_map(lambda y, d: y + h * d, y0, combine(explicit.b_sol, totals))
-        y_error = jtu.tree_map(lambda d: h * d, combine(explicit.b_error, totals))
+            y_stage, ly = solve(float(implicit.a_diagonal[i + 1]), stage_rhs(i))
+            rates.append(terms.vf(t0 + float(c) * h, y_stage, args))
+            linear_rates.append(ly)
+        y1 = jtu.tree_map(lambda y, d: y + h * d, y0, combine(explicit.b_sol, rates))
+        y_error = jtu.tree_map(lambda d: h * d, combine(explicit.b_error, rates))
         return y1, y_error, dict(y0=y0, y1=y1), ops, diffrax.RESULTS.successful
