@@ -330,7 +330,7 @@ def bench_ceiling(x: dict, n: int, device, n_acc: int, clx_finals: np.ndarray | 
 STIFF_CASES = {"default": {}, "k_theta = 10": {"k_theta": 10.0}, "Gamma x 10": {"gamma": 50.0}}
 
 
-def bench_solvers(x: dict, n_acc: int, device) -> dict:
+def bench_solvers(x: dict, n_acc: int, device, quick: bool = False) -> dict:
     """Median steps and max final-state error (vs Tsit5 at rtol 1e-12) per solver at rtol 1e-6,
     and the steps of the stiff cases, on the first ``n_acc`` runs."""
     import jax
@@ -338,8 +338,9 @@ def bench_solvers(x: dict, n_acc: int, device) -> dict:
     xa = _on(device, {k: v[:n_acc] for k, v in x.items()})
     ref = state_vector(jax.jit(batch_fn("FSFB", rtol=1e-12, atol=1e-14, max_steps=1_000_000, solver="tsit5"))(xa))
     out = dict(n_runs=n_acc, rows=[])
-    for solver in ("tsit5", "kencarp5", "kencarp4", "etdrk4"):
-        for case, gains in STIFF_CASES.items():
+    solvers = ("tsit5", "kencarp5") if quick else ("tsit5", "kencarp5", "kencarp4", "etdrk4")
+    for solver in solvers:
+        for case, gains in STIFF_CASES.items() if not quick else [("default", {})]:
             o = jax.jit(batch_fn("FSFB", solver=solver, gains=gains, max_steps=1_000_000))(xa)
             row = dict(solver=solver, case=case, steps_median=float(np.median(np.asarray(o["num_steps"]))),
                        ok=int(np.sum(np.asarray(o["status"]) == 0)))
@@ -465,14 +466,14 @@ def full(args) -> dict:
             res["sharded"].append(r)
             say(f"  compile {r['compile_s']:.1f} s, {r['wall_s']:.2f} s warm, {r['runs_per_s']:.1f} runs/s")
 
-    say(f"solvers: steps, accuracy and stiff cases ({args.acc_runs} runs), explicit Tsit5 rows at N = {args.tsit5_sizes}")
-    res["solvers"] = bench_solvers(x, args.acc_runs, dev0)
-    res["vmap_tsit5"] = []
-    for n in [int(v) for v in args.tsit5_sizes.split(",") if v]:
-        r = bench_vmap("FSFB", x, n, dev0, repeats=3 if n <= 256 else 1, solver="tsit5")
+    say(f"solvers: steps, accuracy and stiff cases ({args.acc_runs} runs); {args.alt_solver} rows at N = {args.alt_sizes}")
+    res["solvers"] = bench_solvers(x, args.acc_runs, dev0, quick=args.quick)
+    res["vmap_alt"] = []
+    for n in [int(v) for v in args.alt_sizes.split(",") if v]:
+        r = bench_vmap("FSFB", x, n, dev0, repeats=3 if n <= 256 else 1, solver=args.alt_solver)
         r.pop("out")
-        res["vmap_tsit5"].append(r)
-        say(f"  tsit5 N = {n}: {r['runs_per_s']:.1f} runs/s, {r['steps_mean']:.0f} steps/run")
+        res["vmap_alt"].append(r)
+        say(f"  {args.alt_solver} N = {n}: {r['runs_per_s']:.1f} runs/s, {r['steps_mean']:.0f} steps/run")
 
     say(f"scipy peers with a numba-compiled RHS, one process per core, {args.peer_runs} runs each")
     res["peers"] = bench_peers(x, args.peer_runs)
@@ -601,20 +602,21 @@ def report_solvers(res: dict, sc: float) -> list[str]:
         for solver in dict.fromkeys(r["solver"] for r in sv["rows"]):
             d = rows[(solver, "default")]
             cells = [f"{rows[(solver, c)]['steps_median']:.0f} ({rows[(solver, c)]['steps_median'] / d['steps_median']:.2f}x)"
-                     for c in ("k_theta = 10", "Gamma x 10")]
+                     if (solver, c) in rows else "-" for c in ("k_theta = 10", "Gamma x 10")]
             L.append(f"| {solver} | {d['steps_median']:.0f} | {d['max_abs_error']:.2g} | {cells[0]} | {cells[1]} |")
         L.append("")
-    rows = res.get("vmap_tsit5") or []
+    rows = res.get("vmap_alt") or []
     if rows:
         default = {r["n"]: r for r in res["vmap"] if r["controller"] == "FSFB"}
-        L.append("Explicit Tsit5 against the default solver, same run, 1 device:\n")
-        L.append("| N | Tsit5 runs/s | default runs/s | ratio | Tsit5 steps | default steps |")
+        alt = rows[0]["solver"]
+        L.append(f"`{alt}` against the default solver (FSFB), same run, 1 device (ratio = {alt} / default):\n")
+        L.append(f"| N | {alt} runs/s | default runs/s | ratio | {alt} steps | default steps |")
         L.append("|---:|---:|---:|---:|---:|---:|")
         for r in rows:
             d = default.get(r["n"])
             if d:
                 L.append(f"| {r['n']} | {_fmt(r['runs_per_s'])} | {_fmt(d['runs_per_s'])} | "
-                         f"{d['runs_per_s'] / r['runs_per_s']:.2f} | {r['steps_mean']:.0f} | {d['steps_mean']:.0f} |")
+                         f"{r['runs_per_s'] / d['runs_per_s']:.2f} | {r['steps_mean']:.0f} | {d['steps_mean']:.0f} |")
         L.append("")
     peers = res.get("peers")
     if peers:
@@ -768,7 +770,8 @@ def main(argv=None):
     p.add_argument("--acc-runs", type=int, default=8, help="runs for the accuracy match of the RK4 ceiling")
     p.add_argument("--probe-n", type=int, default=4096, help="batch size of the compile-cache probe")
     p.add_argument("--no-probe", action="store_true")
-    p.add_argument("--tsit5-sizes", default="256,4096", help="FSFB batch sizes also run with explicit Tsit5")
+    p.add_argument("--alt-solver", default="kencarp5", help="solver of the extra FSFB rows (clx.SOLVERS)")
+    p.add_argument("--alt-sizes", default="256,4096", help="FSFB batch sizes also run with --alt-solver")
     p.add_argument("--peer-runs", type=int, default=32, help="runs of each numba+scipy peer (split over the cores)")
     p.add_argument("--quick", action="store_true", help="smoke test: small sizes, written to a temporary folder")
     p.add_argument("--report-only", action="store_true", help="rewrite RESULTS.md and scaling.png from results.json")
@@ -802,7 +805,7 @@ def main(argv=None):
     if args.quick:
         args.sizes, args.other_sizes, args.shard_sizes = "1,16", "16", "16"
         args.scipy_runs, args.loop_runs, args.ceiling_n, args.acc_runs, args.probe_n = 1, 2, 16, 2, 16
-        args.tsit5_sizes, args.peer_runs = "16", 2
+        args.alt_sizes, args.peer_runs = "16", 2
         if args.out == str(HERE):
             args.out = tempfile.mkdtemp(prefix="clx-bench-")
     full(args)

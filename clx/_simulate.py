@@ -187,14 +187,15 @@ def closed_loop_linear_part(t, s: ClosedLoopState, args) -> ClosedLoopState:
 SOLVERS = ("etdrk4", "kencarp5", "kencarp4", "tsit5")
 
 
-DEFAULT_SOLVER = "kencarp5"
+DEFAULT_SOLVER = "tsit5"  # see benchmarks/notes.md, "The solver (issue 9)"
 
 
 def resolve_solver(solver) -> diffrax.AbstractSolver:
-    """``None`` or ``"kencarp5"`` (the default): ``IMEXKenCarp`` with the closed loop's CL operator
-    implicit; ``"kencarp4"``, ``"etdrk4"``: the other structured solvers; ``"tsit5"``: explicit
-    Tsit5. A diffrax solver is used as given (explicit RK tableaus with unrolled stages); an
-    unbound ``IMEXKenCarp`` or ``ETDRK4`` gets the closed loop's operator."""
+    """``None``: ``DEFAULT_SOLVER``. ``"kencarp5"``: ``IMEXKenCarp`` with the closed loop's CL
+    operator implicit (the choice for stiff CL gains); ``"kencarp4"``, ``"etdrk4"``: the other
+    structured solvers; ``"tsit5"``: explicit Tsit5. A diffrax solver is used as given (explicit
+    RK tableaus with unrolled stages); an unbound ``IMEXKenCarp`` or ``ETDRK4`` gets the closed
+    loop's operator."""
     if solver is None or isinstance(solver, str):
         name = DEFAULT_SOLVER if solver is None else solver.lower()
         if name not in SOLVERS:
@@ -237,8 +238,8 @@ def simulate(
     ``q0``, ``theta_hat0``: initial joint positions and parameter estimate; ``dq0`` defaults to
     zero (Assumption 1; a non-zero value is a deliberate violation, flagged by
     ``Solution.assumption1``). ``ts``: save times (default ``n_save`` points on ``[0, t1]``).
-    ``solver``: a name in ``clx.SOLVERS`` (default ``"kencarp5"``: ``clx.IMEXKenCarp``, the CL
-    term implicit, the rest explicit) or any diffrax solver, with a PID step-size controller;
+    ``solver``: a name in ``clx.SOLVERS`` (default ``"tsit5"``; ``"kencarp5"``: ``clx.IMEXKenCarp``,
+    the CL term implicit, the rest explicit) or any diffrax solver, with a PID step-size controller;
     ``max_steps`` bounds each segment between recording instants. The run never raises on a
     numerical failure: ``Solution.status`` says ``ok``, ``max_steps`` or ``diverged``.
     ``t1``, tolerances and sizes are static (Python numbers); arrays may be traced, so
