@@ -16,6 +16,7 @@ from ._controller import AbstractController, Desired, Filters, Measurement
 from ._misc import as_float_array
 from ._rk import unrolled
 from ._solver import ETDRK4, IMEXKenCarp, cl_operator
+from ._stepsize import GuardedController, diverged, rms_norm
 from ._stack import CLTerm, Schedule, Stack, StackMemory, lambda_min, schedule, stack_regressors
 from ._system import AbstractSystem
 from ._trajectory import AbstractTrajectory
@@ -113,62 +114,6 @@ def _status_of(result) -> Int[Array, ""]:
         Status.OK,
         jnp.where(result == diffrax.RESULTS.max_steps_reached, Status.MAX_STEPS, Status.DIVERGED),
     ).astype(jnp.int32)
-
-
-def _sum_squares(tree) -> Scalar:
-    return sum(jnp.sum(x * x) for x in jtu.tree_leaves(tree))
-
-
-def _state_norm(s) -> Scalar:
-    return jnp.sqrt(_sum_squares(s))
-
-
-def _diverged(s, bound) -> Bool[Array, ""]:
-    """``|s| >= bound`` or non-finite (an overflowing square reads as diverged too)."""
-    return ~(_sum_squares(s) < bound * bound)
-
-
-def _rms_norm(tree) -> Scalar:
-    """Plain RMS norm for the error control (``optx.rms_norm`` guards overflow and the gradient at
-    zero, which this use needs neither of: the scaled error is O(1) and not differentiated)."""
-    size = sum(x.size for x in jtu.tree_leaves(tree))
-    return jnp.sqrt(_sum_squares(tree) / size)
-
-
-class _GuardedController(diffrax.AbstractAdaptiveStepSizeController):
-    """PID step-size control (``pid``, by composition) that also ends the solve once an accepted
-    state's norm reaches ``bound`` (result ``event_occurred``, read as ``Status.DIVERGED``). Same
-    semantics as a boolean ``diffrax.Event`` on the accepted state, without the event's per-step
-    machinery (its condition call and the dense-output carry)."""
-
-    pid: diffrax.PIDController
-    bound: float = 1e6
-
-    @property
-    def rtol(self):
-        return self.pid.rtol
-
-    @property
-    def atol(self):
-        return self.pid.atol
-
-    @property
-    def norm(self):
-        return self.pid.norm
-
-    def wrap(self, direction):
-        return _GuardedController(pid=self.pid.wrap(direction), bound=self.bound)
-
-    def init(self, terms, t0, t1, y0, dt0, args, func, error_order):
-        return self.pid.init(terms, t0, t1, y0, dt0, args, func, error_order)
-
-    def adapt_step_size(self, t0, t1, y0, y1_candidate, args, y_error, error_order, controller_state):
-        keep, next_t0, next_t1, made_jump, state, result = self.pid.adapt_step_size(
-            t0, t1, y0, y1_candidate, args, y_error, error_order, controller_state
-        )
-        diverged = keep & _diverged(y1_candidate, self.bound)
-        result = diffrax.RESULTS.where(diverged, diffrax.RESULTS.event_occurred, result)
-        return keep, next_t0, next_t1, made_jump, state, result
 
 
 def closed_loop_linear_part(t, s: ClosedLoopState, args) -> ClosedLoopState:
@@ -350,8 +295,8 @@ def _simulate(
         return out
 
     term = diffrax.ODETerm(closed_loop_vector_field)
-    step_controller = _GuardedController(
-        pid=diffrax.PIDController(rtol=rtol, atol=atol, norm=_rms_norm), bound=divergence_bound
+    step_controller = GuardedController(
+        pid=diffrax.PIDController(rtol=rtol, atol=atol, norm=rms_norm), bound=divergence_bound
     )
 
     # Segment boundaries: the recording instants and the save times, merged in time order.
@@ -405,7 +350,7 @@ def _simulate(
     dt_init = jnp.asarray(1e-4 * t1 if dt0 is None else dt0, dtype)
     # A run that starts beyond the bound is diverged at t = 0 (later states are checked by the
     # step-size controller after every accepted step).
-    status0 = jnp.where(_diverged(state0, divergence_bound), Status.DIVERGED, Status.OK).astype(jnp.int32)
+    status0 = jnp.where(diverged(state0, divergence_bound), Status.DIVERGED, Status.OK).astype(jnp.int32)
     carry0 = (state0, memory0, status0, jnp.zeros((), dtype), jnp.zeros((), jnp.int32), dt_init)
     (state, memory, status, t_end, steps, _), outs = jax.lax.scan(segment, carry0, xs)
     saved = jtu.tree_map(lambda a: a[position[R : R + T]], outs)
