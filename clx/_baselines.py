@@ -22,12 +22,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._controller import FSFB, AbstractController, Measurement, _inverse_range, _kappa
+from ._controller import AbstractController, AbstractGradientCL, Measurement, _inverse_range, _kappa
 from ._misc import as_float_array, check_dim, check_gain, gain_apply, is_concrete
 from ._system import AbstractSystem
 from ._types import Array, JointVector, ParamVector, Regressor
 
-class NoCL(FSFB):
+
+class NoCL(AbstractGradientCL):
     """Gradient adaptive law without concurrent learning (DCAL-style, desired regressor).
 
     It is ``FSFB`` with ``k_theta = 0``::
@@ -41,13 +42,37 @@ class NoCL(FSFB):
     recorded by the simulation but takes no part in the law.
     """
 
+    alpha: Array = eqx.field(converter=as_float_array, default=2.0)
+    kp: Array = eqx.field(converter=as_float_array, default=20.0)
+    kr: Array = eqx.field(converter=as_float_array, default=20.0)
+    gamma: Array = eqx.field(converter=as_float_array, default=5.0)
     k_theta: Array = eqx.field(converter=as_float_array, default=0.0)
+    beta: Array = eqx.field(converter=as_float_array, default=5.0)
+    kn1: Array = eqx.field(converter=as_float_array, default=0.0)
+    kn2: Array = eqx.field(converter=as_float_array, default=0.0)
+    rho1: Array = eqx.field(converter=as_float_array, default=(1.0, 1.0))
+    rho2: Array = eqx.field(converter=as_float_array, default=(1.0, 1.0))
 
     theorem: ClassVar[str | None] = None
 
     def __check_init__(self):
         if is_concrete(self.k_theta) and np.any(np.asarray(self.k_theta) != 0):
             raise ValueError(f"NoCL is FSFB with k_theta = 0; got k_theta={np.asarray(self.k_theta).tolist()}")
+
+    def check_dims(self, n, p):
+        self._check_gain_dims(n, p)
+
+    def init(self, meas, des, theta_hat0):
+        return theta_hat0
+
+    def theta_hat(self, state, meas, des):
+        return state
+
+    def control(self, t, state, meas, des, filters, cl):
+        return self._law(state, meas, des, cl)
+
+    def error_vector(self, state, q, dq, des, theta):
+        return self._error_vector(state, q, dq, des, theta)
 
 
 class SlotineLi(AbstractController):
@@ -165,7 +190,7 @@ def _check_model_dims(ctrl, n, p):
         raise ValueError(f"{name}.model has (n, p) = ({ctrl.model.n}, {ctrl.model.p}), the plant ({n}, {p})")
 
 
-class ICL(FSFB):
+class ICL(AbstractGradientCL):
     """Concurrent learning with the actual-state filtered regressor (integral CL, Parikh,
     Kamalapurkar and Dixon 2019), on the FSFB torque and gradient term::
 
@@ -196,6 +221,16 @@ class ICL(FSFB):
     offline ``Y_df(t_i)``.
     """
 
+    alpha: Array = eqx.field(converter=as_float_array, default=2.0)
+    kp: Array = eqx.field(converter=as_float_array, default=20.0)
+    kr: Array = eqx.field(converter=as_float_array, default=20.0)
+    gamma: Array = eqx.field(converter=as_float_array, default=5.0)
+    k_theta: Array = eqx.field(converter=as_float_array, default=1.0)
+    beta: Array = eqx.field(converter=as_float_array, default=5.0)
+    kn1: Array = eqx.field(converter=as_float_array, default=0.0)
+    kn2: Array = eqx.field(converter=as_float_array, default=0.0)
+    rho1: Array = eqx.field(converter=as_float_array, default=(1.0, 1.0))
+    rho2: Array = eqx.field(converter=as_float_array, default=(1.0, 1.0))
     model: AbstractSystem | None = None
 
     needs_model: ClassVar[bool] = True
@@ -206,7 +241,7 @@ class ICL(FSFB):
 
     def check_dims(self, n, p):
         _check_model_dims(self, n, p)
-        super().check_dims(n, p)
+        self._check_gain_dims(n, p)
 
     def regressors(self, q, dq) -> tuple[Regressor, Regressor]:
         """``(W1, W2)`` with ``W1 theta = M(q) q'``, ``W2 theta = -M'(q) q' + C(q,q') q' + G(q) + F(q')``."""
@@ -233,7 +268,7 @@ class ICL(FSFB):
         return state.theta_hat
 
     def control(self, t, state, meas, des, filters, cl):
-        tau, d_theta_hat = super().control(t, state.theta_hat, meas, des, filters, cl)
+        tau, d_theta_hat = self._law(state.theta_hat, meas, des, cl)
         W1, W2 = self.regressors(meas.q, meas.dq)
         return tau, ICLState(theta_hat=d_theta_hat, Z1=self.beta * (W1 - state.Z1), Z2=self.beta * (W2 - state.Z2))
 
@@ -241,4 +276,4 @@ class ICL(FSFB):
         return self.filtered_regressor(state, meas.q, meas.dq)
 
     def error_vector(self, state, q, dq, des, theta):
-        return super().error_vector(state.theta_hat, q, dq, des, theta)
+        return self._error_vector(state.theta_hat, q, dq, des, theta)

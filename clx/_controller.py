@@ -99,7 +99,71 @@ def _inverse_range(gain, p):
     return 1.0 / gmax, 1.0 / gmin
 
 
-class FSFB(AbstractController):
+class AbstractGradientCL(AbstractController):
+    """What ``FSFB``, ``NoCL`` and ``ICL`` share: the Theorem-1 torque and gradient term::
+
+        r = e' + alpha e;   tau = Y_d th + K_p e + K_r r + v_r
+        v_r = (k_n1 rho_2(|x|)^2 + k_n2 (k_theta N lambda_d rho1_bar)^2) r
+        th' = Gamma [Y_d^T r + k_theta sum Y_i^T (U_i - Y_i th)]
+
+    ``rho1``, ``rho2`` are polynomial coefficients ``(c0, c1, ...)`` of the bounding functions.
+    The final laws differ in their internal state and in what the stack records.
+    """
+
+    alpha: eqx.AbstractVar[Array]
+    kp: eqx.AbstractVar[Array]
+    kr: eqx.AbstractVar[Array]
+    gamma: eqx.AbstractVar[Array]
+    kn1: eqx.AbstractVar[Array]
+    kn2: eqx.AbstractVar[Array]
+    rho1: eqx.AbstractVar[Array]
+    rho2: eqx.AbstractVar[Array]
+
+    uses_velocity: ClassVar[bool] = True
+
+    def __check_init__(self):
+        for name in ("alpha", "kp", "kr", "beta"):
+            check_gain(name, getattr(self, name))
+        check_gain("gamma", self.gamma, allowed_ndim=(0, 1, 2))
+        for name in ("k_theta", "kn1", "kn2"):
+            check_gain(name, getattr(self, name), strict=False, allowed_ndim=(0,))
+        for name in ("rho1", "rho2"):
+            check_gain(name, getattr(self, name), strict=False, allowed_ndim=(1,))
+
+    def _check_gain_dims(self, n, p):
+        for name in ("alpha", "kp", "kr"):
+            check_dim(name, getattr(self, name), n)
+        check_dim("gamma", self.gamma, p)
+
+    def _errors(self, meas, des):
+        e = des.qd - meas.q
+        r = des.dqd - meas.dq + self.alpha * e
+        return e, r
+
+    def _law(self, theta_hat, meas, des, cl):
+        """``(tau, th')`` of the gradient + CL law at the estimate ``theta_hat``."""
+        e, r = self._errors(meas, des)
+        x_norm = jnp.sqrt(jnp.sum(e**2) + jnp.sum(r**2))
+        damping = self.kn1 * affine(self.rho2, x_norm) ** 2 + self.kn2 * (
+            self.k_theta * cl.size * cl.lambda_d * cl.rho_bar
+        ) ** 2
+        tau = des.Yd @ theta_hat + self.kp * e + self.kr * r + damping * r
+        d_theta_hat = gain_apply(self.gamma, des.Yd.T @ r + self.k_theta * cl(theta_hat))
+        return tau, d_theta_hat
+
+    def _error_vector(self, theta_hat, q, dq, des, theta):
+        e, r = self._errors(Measurement(q=q, dq=dq), des)
+        return jnp.concatenate([e, r, theta - theta_hat])
+
+    def record_value(self, meas, des):
+        e, r = self._errors(meas, des)
+        return affine(self.rho1, jnp.sqrt(jnp.sum(e**2) + jnp.sum(r**2)))
+
+    def kappa(self, m1, m2, n, p):
+        return _kappa(self.kp, n, _inverse_range(self.gamma, p), m1, m2)
+
+
+class FSFB(AbstractGradientCL):
     """Theorem 1: full-state feedback, gradient + concurrent learning (DCAL-style regressor).
 
     ``r = e' + alpha e``; ``tau = Y_d th + K_p e + K_r r + v_r``;
@@ -120,22 +184,10 @@ class FSFB(AbstractController):
     rho1: Array = eqx.field(converter=as_float_array, default=(1.0, 1.0))
     rho2: Array = eqx.field(converter=as_float_array, default=(1.0, 1.0))
 
-    uses_velocity: ClassVar[bool] = True
     theorem: ClassVar[str | None] = "thm1"
 
-    def __check_init__(self):
-        for name in ("alpha", "kp", "kr", "beta"):
-            check_gain(name, getattr(self, name))
-        check_gain("gamma", self.gamma, allowed_ndim=(0, 1, 2))
-        for name in ("k_theta", "kn1", "kn2"):
-            check_gain(name, getattr(self, name), strict=False, allowed_ndim=(0,))
-        for name in ("rho1", "rho2"):
-            check_gain(name, getattr(self, name), strict=False, allowed_ndim=(1,))
-
     def check_dims(self, n, p):
-        for name in ("alpha", "kp", "kr"):
-            check_dim(name, getattr(self, name), n)
-        check_dim("gamma", self.gamma, p)
+        self._check_gain_dims(n, p)
 
     def init(self, meas, des, theta_hat0):
         return theta_hat0
@@ -143,31 +195,11 @@ class FSFB(AbstractController):
     def theta_hat(self, state, meas, des):
         return state
 
-    def _errors(self, meas, des):
-        e = des.qd - meas.q
-        r = des.dqd - meas.dq + self.alpha * e
-        return e, r
-
     def control(self, t, state, meas, des, filters, cl):
-        e, r = self._errors(meas, des)
-        x_norm = jnp.sqrt(jnp.sum(e**2) + jnp.sum(r**2))
-        damping = self.kn1 * affine(self.rho2, x_norm) ** 2 + self.kn2 * (
-            self.k_theta * cl.size * cl.lambda_d * cl.rho_bar
-        ) ** 2
-        tau = des.Yd @ state + self.kp * e + self.kr * r + damping * r
-        d_theta_hat = gain_apply(self.gamma, des.Yd.T @ r + self.k_theta * cl(state))
-        return tau, d_theta_hat
-
-    def record_value(self, meas, des):
-        e, r = self._errors(meas, des)
-        return affine(self.rho1, jnp.sqrt(jnp.sum(e**2) + jnp.sum(r**2)))
+        return self._law(state, meas, des, cl)
 
     def error_vector(self, state, q, dq, des, theta):
-        e, r = self._errors(Measurement(q=q, dq=dq), des)
-        return jnp.concatenate([e, r, theta - state])
-
-    def kappa(self, m1, m2, n, p):
-        return _kappa(self.kp, n, _inverse_range(self.gamma, p), m1, m2)
+        return self._error_vector(state, q, dq, des, theta)
 
 
 class SurrogateState(eqx.Module):

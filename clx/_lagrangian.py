@@ -1,6 +1,8 @@
 """Euler-Lagrange systems from the functions that define their physics, linear in ``theta``.
 
-A user gives the inertia matrix ``M(q; theta)`` and, optionally, the potential energy
+``AbstractLagrangianSystem`` derives the dynamics from three functions of ``(state, theta)``;
+``LagrangianSystem`` takes them as callables (a user's arm), the built-in arms of ``_arms.py``
+define them as methods. A user gives the inertia matrix ``M(q; theta)`` and, optionally, the potential energy
 ``P(q; theta)`` and the friction torque ``F(dq; theta)``. Everything else is derived by autodiff:
 
 - ``G(q) = dP/dq``;
@@ -17,6 +19,7 @@ concrete and refuses a system that fails, naming the property and the state.
 
 from collections import OrderedDict
 from collections.abc import Callable
+import abc
 from typing import ClassVar
 
 import equinox as eqx
@@ -26,7 +29,7 @@ import numpy as np
 
 from ._misc import as_float_array, is_concrete
 from ._system import AbstractSystem
-from ._types import Array, Float, ParamVector
+from ._types import Array, Float, InertiaMatrix, JointVector, ParamVector, Scalar
 
 _MAX_INFERRED_DOF = 16
 
@@ -48,7 +51,117 @@ def _infer_dof(inertia: Callable, theta: Array) -> int:
     )
 
 
-class LagrangianSystem(AbstractSystem):
+class AbstractLagrangianSystem(AbstractSystem):
+    """An Euler-Lagrange system whose ``C``, ``G`` and regressor are derived by autodiff from its
+    inertia ``M(q; theta)``, potential energy ``P(q; theta)`` and friction torque ``F(dq; theta)``.
+
+    Subclasses give the three functions of an explicit ``theta`` (so the check can test their
+    linearity) and ``n``; ``theta_names`` (optional) fixes the parameter count and names the
+    entries in error messages.
+    """
+
+    theta: eqx.AbstractVar[ParamVector]
+
+    theta_names: ClassVar[tuple[str, ...] | None] = None
+
+    @abc.abstractmethod
+    def mass_matrix(self, q: JointVector, theta: ParamVector) -> InertiaMatrix:
+        """``M(q; theta)``, linear in ``theta``."""
+
+    @abc.abstractmethod
+    def potential_energy(self, q: JointVector, theta: ParamVector) -> Scalar:
+        """``P(q; theta)``, linear in ``theta`` up to a constant; ``G = dP/dq``."""
+
+    @abc.abstractmethod
+    def friction_torque(self, dq: JointVector, theta: ParamVector) -> JointVector:
+        """``F(dq; theta)``, linear in ``theta``."""
+
+    def __check_init__(self):
+        self._check_invariants()
+
+    def _check_invariants(self):
+        """``theta`` a non-empty vector (of ``len(theta_names)`` entries for a built-in), the three
+        functions returning ``(n, n)``, ``()`` and ``(n,)``, and a joint range ``lo < hi`` per joint."""
+        theta = self.theta
+        if jnp.ndim(theta) < 1 or jnp.shape(theta)[-1] < 1:
+            raise ValueError(f"theta must be a non-empty vector, got shape {jnp.shape(theta)}")
+        names = self.theta_names
+        if names is not None and theta.shape[-1] != len(names):
+            raise ValueError(f"{type(self).__name__}.theta must have {len(names)} entries ({', '.join(names)}), "
+                             f"got shape {theta.shape}")
+        n, dt = self.n, theta.dtype
+        vec = jax.ShapeDtypeStruct((n,), dt)
+        th = jax.ShapeDtypeStruct(theta.shape[-1:], dt)
+        expected = (("inertia(q, theta)", self.mass_matrix, (n, n)),
+                    ("potential(q, theta)", self.potential_energy, ()),
+                    ("friction(dq, theta)", self.friction_torque, (n,)))
+        for call, fn, shape in expected:
+            try:
+                out = jax.eval_shape(fn, vec, th)
+            except Exception as err:
+                raise ValueError(f"{call} failed for a ({n},) vector and theta of shape {th.shape}: {err}") from err
+            if getattr(out, "shape", None) != shape:
+                raise ValueError(f"{call} must return shape {shape} (n = {n}), got {getattr(out, 'shape', out)}")
+        limits = self.joint_range()
+        if is_concrete(limits):
+            limits = np.asarray(limits)
+            if limits.shape != (n, 2) or not np.all(limits[:, 0] < limits[:, 1]):
+                raise ValueError(f"joint_range must give (lo < hi) for each of the {n} joints, got {limits.tolist()}")
+
+    # ---- physics for an explicit theta ---------------------------------------------------------
+    def _G(self, q, theta):
+        return jax.grad(self.potential_energy)(q, theta)
+
+    def _dM(self, q, theta):
+        """``dM[k, j, i] = dM_kj / dq_i`` (forward mode, n directions)."""
+        return jax.jacfwd(self.mass_matrix)(q, theta)
+
+    def _C(self, q, dq, theta):
+        """Christoffel form ``C = 1/2 (M' + J - J^T)``: ``M' = sum_i dM/dq_i dq_i``, ``J_kj = d(M dq)_k / dq_j``."""
+        dM = self._dM(q, theta)
+        J = jnp.einsum("kbj,b->kj", dM, dq)
+        return 0.5 * (dM @ dq + J - J.T)
+
+    def _Cv(self, q, dq, v, theta):
+        """``C(q, dq) v = 1/2 (M'(dq) v + M'(v) dq - grad_q(dq^T M v))`` without forming ``C``."""
+        dM = self._dM(q, theta)
+        return 0.5 * (
+            jnp.einsum("kji,i,j->k", dM, dq, v) + jnp.einsum("kji,i,j->k", dM, v, dq) - jnp.einsum("abk,a,b->k", dM, dq, v)
+        )
+
+    def _slotine_li_torque(self, theta, q, dq, v, a):
+        """``M a + C(q, dq) v + G + F(v)`` for parameters ``theta``."""
+        return (self.mass_matrix(q, theta) @ a + self._Cv(q, dq, v, theta) + self._G(q, theta)
+                + self.friction_torque(v, theta))
+
+    # ---- AbstractSystem interface --------------------------------------------------------------
+    def M(self, q):
+        return self.mass_matrix(q, self.theta)
+
+    def C(self, q, dq):
+        return self._C(q, dq, self.theta)
+
+    def G(self, q):
+        return self._G(q, self.theta)
+
+    def F(self, dq):
+        return self.friction_torque(dq, self.theta)
+
+    def slotine_li_regressor(self, q, dq, v, a):
+        """``Y(q, dq, v, a) = d/dtheta [M a + C(q, dq) v + G + F(v)]`` by forward mode (exact: the
+        torque is linear in ``theta``)."""
+        return jax.jacfwd(self._slotine_li_torque)(self.theta, q, dq, v, a)
+
+
+def construction_check(system: AbstractLagrangianSystem) -> None:
+    """What a constructor with ``check=True`` runs: the invariants first (clear shape errors), then
+    ``check`` (remembered per plant), skipped for traced or batched ``theta``."""
+    system._check_invariants()
+    if system.theta.ndim == 1 and is_concrete(system.theta):
+        _checked(system)
+
+
+class LagrangianSystem(AbstractLagrangianSystem):
     """An Euler-Lagrange system defined by its inertia, potential and friction, linear in ``theta``.
 
     ``inertia(q, theta) -> (n, n)``: the inertia matrix ``M(q; theta)``.
@@ -73,9 +186,6 @@ class LagrangianSystem(AbstractSystem):
     dof: int = eqx.field(static=True)
     limits: tuple[tuple[float, float], ...] | None = eqx.field(static=True)
 
-    # Built-ins fix their parameter count and name the entries for error messages.
-    theta_names: ClassVar[tuple[str, ...] | None] = None
-
     def __init__(
         self,
         inertia: Callable,
@@ -92,30 +202,18 @@ class LagrangianSystem(AbstractSystem):
         for name, fn in (("potential", potential), ("friction", friction)):
             if fn is not None and not callable(fn):
                 raise ValueError(f"{name} must be a function or None, got {fn!r}")
-        theta = as_float_array(theta)
-        if theta.ndim < 1 or theta.shape[-1] < 1:
-            raise ValueError(f"theta must be a non-empty vector, got shape {theta.shape}")
-        names = type(self).theta_names
-        if names is not None and theta.shape[-1] != len(names):
-            raise ValueError(f"{type(self).__name__}.theta must have {len(names)} entries ({', '.join(names)}), "
-                             f"got shape {theta.shape}")
-        self.theta = theta
+        self.theta = as_float_array(theta)
         self.inertia = inertia
         self.potential = potential
         self.friction = friction
-        self.dof = _infer_dof(inertia, theta) if n is None else int(n)
+        self.dof = _infer_dof(inertia, self.theta) if n is None else int(n)
         if joint_range is None:
             self.limits = None
         else:
-            limits = tuple((float(lo), float(hi)) for lo, hi in np.asarray(joint_range, float).reshape(-1, 2))
-            if len(limits) != self.dof or any(not lo < hi for lo, hi in limits):
-                raise ValueError(f"joint_range must give (lo < hi) for each of the {self.dof} joints, got {joint_range!r}")
-            self.limits = limits
-        self._check_shapes()
-        if check and theta.ndim == 1 and is_concrete(theta):
-            _checked(self)
+            self.limits = tuple((float(lo), float(hi)) for lo, hi in np.asarray(joint_range, float).reshape(-1, 2))
+        if check:
+            construction_check(self)
 
-    # ----------------------------------------------------------------------------------------
     @property
     def n(self) -> int:
         return self.dof
@@ -125,75 +223,18 @@ class LagrangianSystem(AbstractSystem):
             return super().joint_range()
         return jnp.asarray(self.limits, dtype=self.theta.dtype)
 
-    def _check_shapes(self):
-        n, dt = self.dof, self.theta.dtype
-        vec = jax.ShapeDtypeStruct((n,), dt)
-        th = jax.ShapeDtypeStruct(self.theta.shape[-1:], dt)
-        expected = (("inertia", self.inertia, "inertia(q, theta)", (n, n)),
-                    ("potential", self.potential, "potential(q, theta)", ()),
-                    ("friction", self.friction, "friction(dq, theta)", (n,)))
-        for name, fn, call, shape in expected:
-            if fn is None:
-                continue
-            try:
-                out = jax.eval_shape(fn, vec, th)
-            except Exception as err:
-                raise ValueError(f"{call} failed for a ({n},) vector and theta of shape {th.shape}: {err}") from err
-            if getattr(out, "shape", None) != shape:
-                raise ValueError(f"{call} must return shape {shape} (n = {n}), got {getattr(out, 'shape', out)}")
-
-    # ---- physics from the user's functions, for an explicit theta -----------------------------
-    def _M(self, q, theta):
+    def mass_matrix(self, q, theta):
         return self.inertia(q, theta)
 
-    def _G(self, q, theta):
+    def potential_energy(self, q, theta):
         if self.potential is None:
-            return jnp.zeros_like(q)
-        return jax.grad(self.potential)(q, theta)
+            return jnp.zeros((), q.dtype)
+        return self.potential(q, theta)
 
-    def _F(self, dq, theta):
+    def friction_torque(self, dq, theta):
         if self.friction is None:
             return jnp.zeros_like(dq)
         return self.friction(dq, theta)
-
-    def _dM(self, q, theta):
-        """``dM[k, j, i] = dM_kj / dq_i`` (forward mode, n directions)."""
-        return jax.jacfwd(self.inertia)(q, theta)
-
-    def _C(self, q, dq, theta):
-        """Christoffel form ``C = 1/2 (M' + J - J^T)``: ``M' = sum_i dM/dq_i dq_i``, ``J_kj = d(M dq)_k / dq_j``."""
-        dM = self._dM(q, theta)
-        J = jnp.einsum("kbj,b->kj", dM, dq)
-        return 0.5 * (dM @ dq + J - J.T)
-
-    def _Cv(self, q, dq, v, theta):
-        """``C(q, dq) v = 1/2 (M'(dq) v + M'(v) dq - grad_q(dq^T M v))`` without forming ``C``."""
-        dM = self._dM(q, theta)
-        return 0.5 * (
-            jnp.einsum("kji,i,j->k", dM, dq, v) + jnp.einsum("kji,i,j->k", dM, v, dq) - jnp.einsum("abk,a,b->k", dM, dq, v)
-        )
-
-    def _slotine_li_torque(self, theta, q, dq, v, a):
-        """``M a + C(q, dq) v + G + F(v)`` for parameters ``theta``."""
-        return self._M(q, theta) @ a + self._Cv(q, dq, v, theta) + self._G(q, theta) + self._F(v, theta)
-
-    # ---- AbstractSystem interface --------------------------------------------------------------
-    def M(self, q):
-        return self._M(q, self.theta)
-
-    def C(self, q, dq):
-        return self._C(q, dq, self.theta)
-
-    def G(self, q):
-        return self._G(q, self.theta)
-
-    def F(self, dq):
-        return self._F(dq, self.theta)
-
-    def slotine_li_regressor(self, q, dq, v, a):
-        """``Y(q, dq, v, a) = d/dtheta [M a + C(q, dq) v + G + F(v)]`` by forward mode (exact: the
-        torque is linear in ``theta``)."""
-        return jax.jacfwd(self._slotine_li_torque)(self.theta, q, dq, v, a)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -221,13 +262,7 @@ def _samples(system: AbstractSystem, num: int, seed: int):
 
 def _residuals(system, s):
     """Per-sample relative residuals of each property (vmapped over the samples)."""
-    lagrangian = isinstance(system, LagrangianSystem)
-
-    def parts(q, dq, theta):
-        if lagrangian:
-            return system._M(q, theta), system._G(q, theta), system._F(dq, theta)
-        # a hand-written system: linearity is checked through its regressor
-        return None
+    lagrangian = isinstance(system, AbstractLagrangianSystem)
 
     def rel(x, ref):
         return jnp.max(jnp.abs(x)) / (1.0 + jnp.max(jnp.abs(ref)))
@@ -237,9 +272,9 @@ def _residuals(system, s):
         out = {}
         if lagrangian:
             for name, f in (
-                ("inertia", lambda th: system._M(q, th)),
+                ("inertia", lambda th: system.mass_matrix(q, th)),
                 ("potential", lambda th: system._G(q, th)),
-                ("friction", lambda th: system._F(dq, th)),
+                ("friction", lambda th: system.friction_torque(dq, th)),
             ):
                 lhs = f(a * th1 + b * th2)
                 rhs = a * f(th1) + b * f(th2)
@@ -300,12 +335,13 @@ def check(system: AbstractSystem, num: int = 32, seed: int = 0) -> AbstractSyste
     tol = 10.0 * float(np.sqrt(np.finfo(np.dtype(dtype)).eps))  # 1.5e-7 in float64, 3.5e-3 in float32
     name = type(system).__name__
     theta = _fmt(system.theta)
+    lagrangian_system = isinstance(system, AbstractLagrangianSystem)
 
     def first_bad(values):
         bad = np.flatnonzero(~(values <= tol))
         return int(bad[0]) if bad.size else None
 
-    if isinstance(system, LagrangianSystem):
+    if lagrangian_system:
         labels = (
             ("inertia", "inertia M(q; theta)", "q"),
             ("potential", "gravity G(q; theta) = dP/dq", "q"),
@@ -371,10 +407,10 @@ _PASSED: "OrderedDict[tuple, bool]" = OrderedDict()
 _PASSED_MAX = 256
 
 
-def _checked(system: LagrangianSystem) -> None:
+def _checked(system: AbstractLagrangianSystem) -> None:
     theta = np.asarray(system.theta)
-    key = (type(system), system.inertia, system.potential, system.friction, system.dof, system.limits,
-           theta.dtype.str, theta.tobytes())
+    # the tree structure holds the type and the static fields (a user's functions, n, joint range)
+    key = (jax.tree_util.tree_structure(system), theta.dtype.str, theta.tobytes())
     if key in _PASSED:
         _PASSED.move_to_end(key)
         return
@@ -382,157 +418,3 @@ def _checked(system: LagrangianSystem) -> None:
     _PASSED[key] = True
     if len(_PASSED) > _PASSED_MAX:
         _PASSED.popitem(last=False)
-
-
-# ------------------------------------------------------------------------------------------------
-# Built-ins
-# ------------------------------------------------------------------------------------------------
-
-
-def _two_link_vertical_inertia(q, theta):
-    c2 = jnp.cos(q[1])
-    m11 = theta[0] + 2.0 * theta[1] * c2
-    m12 = theta[2] + theta[1] * c2
-    return jnp.stack([jnp.stack([m11, m12]), jnp.stack([m12, theta[2] + 0.0 * c2])])
-
-
-def _two_link_vertical_potential(q, theta):
-    return -theta[3] * jnp.cos(q[0]) - theta[4] * jnp.cos(q[0] + q[1])
-
-
-def _two_link_vertical_friction(dq, theta):
-    return theta[5:7] * dq
-
-
-def _pelican_theta(m1=6.5225, m2=2.0458, l1=0.26, lc1=0.0983, lc2=0.0229, I1=0.1213, I2=0.0116, g=9.81,
-                   fv1=2.288, fv2=0.175):
-    return (
-        m1 * lc1**2 + m2 * (l1**2 + lc2**2) + I1 + I2,
-        m2 * l1 * lc2,
-        m2 * lc2**2 + I2,
-        g * (m1 * lc1 + m2 * l1),
-        g * m2 * lc2,
-        fv1,
-        fv2,
-    )
-
-
-class TwoLinkVertical(LagrangianSystem):
-    """Two-link direct-drive arm in a vertical plane, with gravity and viscous friction.
-
-    Joint angles from the downward vertical (``q = 0``: hanging, the stable equilibrium);
-    ``q2`` relative to link 1. Masses ``m_i``, lengths ``l_i``, distances to the centres of mass
-    ``lc_i``, centroidal inertias ``I_i``, gravity ``g``, viscous friction ``fv_i``. Lumped::
-
-        theta = (m1 lc1^2 + m2 (l1^2 + lc2^2) + I1 + I2,   # kg m^2
-                 m2 l1 lc2,                                 # kg m^2
-                 m2 lc2^2 + I2,                             # kg m^2
-                 g (m1 lc1 + m2 l1),                        # N m
-                 g m2 lc2,                                  # N m
-                 fv1, fv2)                                  # N m s
-
-        M = [[th1 + 2 th2 c2, th3 + th2 c2], [th3 + th2 c2, th3]]
-        P = -th4 cos q1 - th5 cos(q1 + q2)       (G = dP/dq)
-        F = (th6 q1', th7 q2')
-
-    Default values from the Pelican prototype arm (Kelly, Santibanez, Loria, *Control of Robot
-    Manipulators in Joint Space*, Springer 2005, ch. 5): ``m = (6.5225, 2.0458)`` kg,
-    ``l1 = 0.26`` m, ``lc = (0.0983, 0.0229)`` m, ``I = (0.1213, 0.0116)`` kg m^2,
-    ``fv = (2.288, 0.175)`` N m s, ``g = 9.81`` m/s^2, i.e.
-    ``theta = (0.3353, 0.01218, 0.01267, 11.51, 0.4596, 2.288, 0.175)``. The Pelican's Coulomb
-    friction is left out (discontinuous in ``dq``). ``C`` and the regressor are derived by autodiff.
-    """
-
-    theta_names: ClassVar[tuple[str, ...]] = ("th1", "th2", "th3", "th4", "th5", "fv1", "fv2")
-
-    def __init__(self, theta=None, *, check: bool = True):
-        super().__init__(
-            inertia=_two_link_vertical_inertia,
-            potential=_two_link_vertical_potential,
-            friction=_two_link_vertical_friction,
-            theta=_pelican_theta() if theta is None else theta,
-            n=2,
-            check=check,
-        )
-
-
-def _three_link_planar_inertia(q, theta):
-    a1, a2, a3, a4, a5, a6 = (theta[i] for i in range(6))
-    c2, c3, c23 = jnp.cos(q[1]), jnp.cos(q[2]), jnp.cos(q[1] + q[2])
-    m11 = a1 + 2.0 * a4 * c2 + 2.0 * a5 * c23 + 2.0 * a6 * c3
-    m12 = a2 + a4 * c2 + a5 * c23 + 2.0 * a6 * c3
-    m13 = a3 + a5 * c23 + a6 * c3
-    m22 = a2 + 2.0 * a6 * c3
-    m23 = a3 + a6 * c3
-    m33 = a3 + 0.0 * c3
-    return jnp.stack([jnp.stack([m11, m12, m13]), jnp.stack([m12, m22, m23]), jnp.stack([m13, m23, m33])])
-
-
-def _three_link_planar_friction(dq, theta):
-    return theta[6:9] * dq
-
-
-def three_link_lumped(m, l, lc, I, fv) -> tuple[float, ...]:
-    """``theta`` of ``ThreeLinkPlanar`` from link masses, lengths, centre-of-mass distances,
-    centroidal inertias and viscous friction coefficients (3 each)."""
-    m1, m2, m3 = m
-    l1, l2, _ = l
-    lc1, lc2, lc3 = lc
-    I1, I2, I3 = I
-    return (
-        I1 + I2 + I3 + m1 * lc1**2 + m2 * (l1**2 + lc2**2) + m3 * (l1**2 + l2**2 + lc3**2),
-        I2 + I3 + m2 * lc2**2 + m3 * (l2**2 + lc3**2),
-        I3 + m3 * lc3**2,
-        m2 * l1 * lc2 + m3 * l1 * l2,
-        m3 * l1 * lc3,
-        m3 * l2 * lc3,
-        *fv,
-    )
-
-
-_THREE_LINK_DEFAULT = dict(
-    m=(3.0, 2.0, 1.0),
-    l=(0.5, 0.4, 0.3),
-    lc=(0.25, 0.2, 0.15),
-    I=(0.25, 0.12, 0.06),
-    fv=(2.0, 1.0, 0.5),
-)
-
-
-class ThreeLinkPlanar(LagrangianSystem):
-    """Three-link planar arm in a horizontal plane (``G = 0``), viscous friction.
-
-    Relative joint angles ``q = (q1, q2, q3)``; links with masses ``m_i``, lengths ``l_i``,
-    centre-of-mass distances ``lc_i`` and centroidal inertias ``I_i``. Lumped parameters::
-
-        a1 = I1 + I2 + I3 + m1 lc1^2 + m2 (l1^2 + lc2^2) + m3 (l1^2 + l2^2 + lc3^2)
-        a2 = I2 + I3 + m2 lc2^2 + m3 (l2^2 + lc3^2)
-        a3 = I3 + m3 lc3^2
-        a4 = m2 l1 lc2 + m3 l1 l2,   a5 = m3 l1 lc3,   a6 = m3 l2 lc3            (kg m^2)
-        theta = (a1, ..., a6, fv1, fv2, fv3)                                      (fv: N m s)
-
-        M11 = a1 + 2 a4 c2 + 2 a5 c23 + 2 a6 c3    M12 = a2 + a4 c2 + a5 c23 + 2 a6 c3
-        M13 = a3 + a5 c23 + a6 c3                  M22 = a2 + 2 a6 c3
-        M23 = a3 + a6 c3                           M33 = a3
-
-    Default (illustrative values of the order of the planar 3-DOF arms of the adaptive-control
-    literature): ``m = (3, 2, 1)`` kg, ``l = (0.5, 0.4, 0.3)`` m, ``lc = l / 2``, centroidal
-    inertias ``I = (0.25, 0.12, 0.06)`` kg m^2 (links carrying their actuators: more rotational inertia than bare rods),
-    friction ``fv = (2, 1, 0.5)`` N m s, i.e.
-    ``theta = (1.63, 0.4425, 0.0825, 0.4, 0.075, 0.06, 2, 1, 0.5)``. With bare uniform rods
-    (``I = m l^2 / 12``) ``M`` is nearly singular in folded poses, and the +-20 % perturbations of
-    the lumped ``theta`` that Monte Carlo configs draw make it indefinite for about 1 sample in 8;
-    with these inertias ``m1 = 0.037`` and none of 10,000 such draws is. ``three_link_lumped``
-    computes ``theta`` for other values. ``C`` and the regressor are derived by autodiff.
-    """
-
-    theta_names: ClassVar[tuple[str, ...]] = ("a1", "a2", "a3", "a4", "a5", "a6", "fv1", "fv2", "fv3")
-
-    def __init__(self, theta=None, *, check: bool = True):
-        super().__init__(
-            inertia=_three_link_planar_inertia,
-            friction=_three_link_planar_friction,
-            theta=three_link_lumped(**_THREE_LINK_DEFAULT) if theta is None else theta,
-            n=3,
-            check=check,
-        )

@@ -9,10 +9,10 @@ import importlib.util
 import pathlib
 import sys
 
+from ._arms import ThreeLinkPlanar, TwoLinkPlanar, TwoLinkVertical
 from ._baselines import ICL, NoCL, SlotineLi
 from ._controller import FSFB, AbstractController, OFBComposite, OFBGradient
-from ._lagrangian import ThreeLinkPlanar, TwoLinkVertical
-from ._system import AbstractSystem, TwoLinkPlanar
+from ._system import AbstractSystem
 from ._trajectory import AbstractTrajectory, SinusoidRamp
 
 SYSTEMS: dict[str, type[AbstractSystem]] = {

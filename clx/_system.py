@@ -7,7 +7,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._misc import as_float_array, cos, sin, spd_solve
+from ._misc import spd_solve
 from ._types import Array, Float, InertiaMatrix, JointVector, ParamVector, Regressor
 
 
@@ -64,55 +64,6 @@ class AbstractSystem(eqx.Module):
     def joint_range(self) -> Float[Array, "n 2"]:
         """Range over which Property 1's bounds m1, m2 are computed (default: one revolution)."""
         return jnp.tile(jnp.array([-jnp.pi, jnp.pi]), (self.n, 1))
-
-
-class TwoLinkPlanar(AbstractSystem):
-    """Two-link planar direct-drive arm in a horizontal plane (``G = 0``).
-
-    ``theta = (p1, p2, p3, fd1, fd2)``, default ``(3.473, 0.196, 0.242, 5.3, 1.1)``
-    (kg m^2, kg m^2, kg m^2, N m s, N m s), the test bed used across the DCAL literature::
-
-        M = [[p1 + 2 p3 c2, p2 + p3 c2], [p2 + p3 c2, p2]]
-        C = [[-p3 s2 q2', -p3 s2 (q1' + q2')], [p3 s2 q1', 0]]
-        F_d = diag(fd1, fd2)
-    """
-
-    theta: ParamVector = eqx.field(converter=as_float_array, default=(3.473, 0.196, 0.242, 5.3, 1.1))
-
-    def __check_init__(self):
-        if self.theta.shape[-1:] != (5,):
-            raise ValueError(f"TwoLinkPlanar.theta must have 5 entries (p1, p2, p3, fd1, fd2), got shape {self.theta.shape}")
-
-    @property
-    def n(self) -> int:
-        return 2
-
-    def M(self, q):
-        p1, p2, p3 = self.theta[0], self.theta[1], self.theta[2]
-        c2 = cos(q[1])
-        return jnp.array([[p1 + 2 * p3 * c2, p2 + p3 * c2], [p2 + p3 * c2, p2 + 0.0 * c2]])
-
-    def C(self, q, dq):
-        p3 = self.theta[2]
-        s2 = sin(q[1])
-        return jnp.array(
-            [[-p3 * s2 * dq[1], -p3 * s2 * (dq[0] + dq[1])], [p3 * s2 * dq[0], 0.0 * s2]]
-        )
-
-    def G(self, q):
-        return jnp.zeros_like(q)
-
-    def F(self, dq):
-        return self.theta[3:5] * dq
-
-    def slotine_li_regressor(self, q, dq, v, a):
-        c2, s2 = cos(q[1]), sin(q[1])
-        zero = jnp.zeros_like(c2)
-        row1 = jnp.stack(
-            [a[0], a[1], c2 * (2 * a[0] + a[1]) - s2 * (dq[1] * v[0] + (dq[0] + dq[1]) * v[1]), v[0], zero]
-        )
-        row2 = jnp.stack([zero, a[0] + a[1], c2 * a[0] + s2 * dq[0] * v[0], zero, v[1]])
-        return jnp.stack([row1, row2])
 
 
 def _joint_samples(system: AbstractSystem, num: int, seed: int) -> np.ndarray:

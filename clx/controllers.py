@@ -5,6 +5,7 @@ from ._baselines import ICL as ICL, ICLState as ICLState, NoCL as NoCL, SlotineL
 from ._controller import (
     FSFB as FSFB,
     AbstractController as AbstractController,
+    AbstractGradientCL as AbstractGradientCL,
     Desired as Desired,
     Filters as Filters,
     Measurement as Measurement,

@@ -1,10 +1,14 @@
 """Euler-Lagrange plants."""
 
-from ._lagrangian import (
-    LagrangianSystem as LagrangianSystem,
+from ._arms import (
     ThreeLinkPlanar as ThreeLinkPlanar,
+    TwoLinkPlanar as TwoLinkPlanar,
     TwoLinkVertical as TwoLinkVertical,
-    check as check,
     three_link_lumped as three_link_lumped,
 )
-from ._system import AbstractSystem as AbstractSystem, TwoLinkPlanar as TwoLinkPlanar, inertia_bounds as inertia_bounds
+from ._lagrangian import (
+    AbstractLagrangianSystem as AbstractLagrangianSystem,
+    LagrangianSystem as LagrangianSystem,
+    check as check,
+)
+from ._system import AbstractSystem as AbstractSystem, inertia_bounds as inertia_bounds

@@ -237,3 +237,17 @@ def test_refreshed_stack_schedule_under_an_outer_jit():
     stack = clx.Stack(times=jnp.linspace(0.5, 5.0, 20), refresh=clx.Refresh(period=2 * np.pi))
     out = jax.jit(lambda x: x + stack.num_windows(30.0))(jnp.zeros(()))
     assert int(out) == 5 == int(np.floor((30.0 - 0.5) / (2 * np.pi))) + 1
+
+
+def test_gradient_cl_laws_share_an_abstract_base():
+    """FSFB, NoCL and ICL are final classes on one abstract base, with FSFB's gains in FSFB's order."""
+    base = clx.controllers.AbstractGradientCL
+    fsfb = [(f.name, f.default) for f in dataclasses.fields(clx.controllers.FSFB)]
+    for cls in (clx.controllers.NoCL, clx.controllers.ICL):
+        assert issubclass(cls, base) and not issubclass(cls, clx.controllers.FSFB)
+        fields = [(f.name, f.default) for f in dataclasses.fields(cls) if f.name != "model"]
+        expected = [(n, 0.0 if (n == "k_theta" and cls is clx.controllers.NoCL) else d) for n, d in fsfb]
+        assert fields == expected
+    assert issubclass(clx.controllers.FSFB, base)
+    for cls in (clx.systems.TwoLinkVertical, clx.systems.ThreeLinkPlanar):
+        assert issubclass(cls, clx.systems.AbstractLagrangianSystem) and not issubclass(cls, clx.systems.LagrangianSystem)

@@ -12,13 +12,19 @@ import pandas as pd
 import pytest
 
 import clx
-from clx._lagrangian import _THREE_LINK_DEFAULT, _pelican_theta
 from clx._registry import DEFAULT_TRAJECTORY, SYSTEMS, TRAJECTORIES, make_system
 from helpers import check_system_properties, random_states
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "examples"))
 import my_arm  # noqa: E402
+
+# The documented physical values (docstrings of clx.systems.TwoLinkVertical / ThreeLinkPlanar),
+# typed here, not imported: the tests check the code against the documentation.
+PELICAN = dict(m=(6.5225, 2.0458), l1=0.26, lc=(0.0983, 0.0229), I=(0.1213, 0.0116), g=9.81, fv=(2.288, 0.175))
+PELICAN_THETA_DOC = (0.3353, 0.01218, 0.01267, 11.51, 0.4596, 2.288, 0.175)  # 4 significant digits
+THREE_LINK = dict(m=(3.0, 2.0, 1.0), l=(0.5, 0.4, 0.3), lc=(0.25, 0.2, 0.15), I=(0.25, 0.12, 0.06), fv=(2.0, 1.0, 0.5))
+THREE_LINK_THETA_DOC = (1.63, 0.4425, 0.0825, 0.4, 0.075, 0.06, 2.0, 1.0, 0.5)
 
 
 # --- the two-link planar arm written as a user would: physics only ------------------------------
@@ -63,12 +69,12 @@ def kinematic_inertia(com_positions, masses, inertias, q):
     return M
 
 
-def pelican_coms(q, l1=0.26, lc1=0.0983, lc2=0.0229):
+def pelican_coms(q, l1=PELICAN["l1"], lc1=PELICAN["lc"][0], lc2=PELICAN["lc"][1]):
     down = lambda a: jnp.stack([jnp.sin(a), -jnp.cos(a)])  # noqa: E731  (angles from the downward vertical)
     return [lc1 * down(q[0]), l1 * down(q[0]) + lc2 * down(q[0] + q[1])]
 
 
-def three_link_coms(q, l=_THREE_LINK_DEFAULT["l"], lc=_THREE_LINK_DEFAULT["lc"]):
+def three_link_coms(q, l=THREE_LINK["l"], lc=THREE_LINK["lc"]):
     u = lambda a: jnp.stack([jnp.cos(a), jnp.sin(a)])  # noqa: E731
     a1, a2, a3 = q[0], q[0] + q[1], q[0] + q[1] + q[2]
     return [lc[0] * u(a1), l[0] * u(a1) + lc[1] * u(a2), l[0] * u(a1) + l[1] * u(a2) + lc[2] * u(a3)]
@@ -76,8 +82,9 @@ def three_link_coms(q, l=_THREE_LINK_DEFAULT["l"], lc=_THREE_LINK_DEFAULT["lc"])
 
 def test_two_link_vertical_from_first_principles():
     system = clx.systems.TwoLinkVertical()
-    m, I, g = (6.5225, 2.0458), (0.1213, 0.0116), 9.81
-    np.testing.assert_allclose(system.theta, _pelican_theta(), rtol=1e-15)
+    m, I, g = PELICAN["m"], PELICAN["I"], PELICAN["g"]
+    np.testing.assert_allclose(system.theta, PELICAN_THETA_DOC, rtol=5e-4)  # the documented default
+    np.testing.assert_allclose(system.theta[5:], PELICAN["fv"], rtol=1e-15)
     qs = jax.random.uniform(jax.random.PRNGKey(1), (16, 2), minval=-4, maxval=4)
     height = lambda s: g * sum(mi * c[1] for mi, c in zip(m, pelican_coms(s)))  # noqa: E731
     both = jax.jit(jax.vmap(lambda q: (system.M(q), kinematic_inertia(pelican_coms, m, I, q), system.G(q), jax.grad(height)(q))))
@@ -91,7 +98,9 @@ def test_two_link_vertical_from_first_principles():
 
 def test_three_link_planar_from_first_principles():
     system = clx.systems.ThreeLinkPlanar()
-    d = _THREE_LINK_DEFAULT
+    d = THREE_LINK
+    np.testing.assert_allclose(system.theta, THREE_LINK_THETA_DOC, rtol=1e-12)  # the documented default
+    np.testing.assert_allclose(clx.systems.three_link_lumped(**d), THREE_LINK_THETA_DOC, rtol=1e-12)
     qs = jax.random.uniform(jax.random.PRNGKey(2), (16, 3), minval=-4, maxval=4)
     M, M_ref = jax.jit(jax.vmap(lambda q: (system.M(q), kinematic_inertia(three_link_coms, d["m"], d["I"], q))))(qs)
     np.testing.assert_allclose(M, M_ref, rtol=1e-12, atol=1e-14)
@@ -104,8 +113,7 @@ def test_dynamics_equal_euler_lagrange_equations(name):
     """``M ddq + C dq + G + F`` against ``d/dt dL/d(dq) - dL/dq + F`` with ``L = T - P`` by autodiff
     (no Christoffel symbols on this route)."""
     system = my_arm.make_arm() if name == "my_arm" else make_system(name)
-    potential = system.potential or (lambda q, th: 0.0 * q[0])
-    L = lambda q, dq: 0.5 * dq @ system.M(q) @ dq - potential(q, system.theta)  # noqa: E731
+    L = lambda q, dq: 0.5 * dq @ system.M(q) @ dq - system.potential_energy(q, system.theta)  # noqa: E731
     qs, dqs, _, accs = random_states(jax.random.PRNGKey(4), system.n, 16, scale=1.0)
 
     def routes(q, dq, a):
@@ -160,7 +168,7 @@ def test_non_symmetric_inertia_is_refused():
 
 
 def test_indefinite_inertia_is_refused():
-    theta = np.array(_pelican_theta())
+    theta = np.array(clx.systems.TwoLinkVertical().theta)
     theta[2] = -theta[2]
     with pytest.raises(ValueError, match="TwoLinkVertical refused: property 'M positive definite' fails at q = "):
         clx.systems.TwoLinkVertical(theta=theta)
@@ -214,7 +222,7 @@ def test_wrong_shapes_are_refused():
 
 # --- batches over plant parameters ----------------------------------------------------------------
 def test_vmap_over_theta():
-    thetas = jnp.asarray(_pelican_theta()) * (1 + 0.1 * jax.random.uniform(jax.random.PRNGKey(5), (3, 7), minval=-1))
+    thetas = clx.systems.TwoLinkVertical().theta * (1 + 0.1 * jax.random.uniform(jax.random.PRNGKey(5), (3, 7), minval=-1))
     q, dq, a = jnp.array([0.3, -0.8]), jnp.array([1.0, 0.5]), jnp.array([-0.2, 2.0])
 
     def physics(th):  # constructed inside vmap: theta is traced, the check is skipped
@@ -250,7 +258,7 @@ def test_builtin_defaults(name):
     rng = np.random.default_rng(0)
     thetas = system.theta * (1 + rng.uniform(-0.2, 0.2, (200, system.p)))
     qs = rng.uniform(-np.pi, np.pi, (1000, system.n))
-    eig = jax.jit(jax.vmap(jax.vmap(lambda th, q: jnp.linalg.eigvalsh(system._M(q, th))[0], (None, 0)), (0, None)))
+    eig = jax.jit(jax.vmap(jax.vmap(lambda th, q: jnp.linalg.eigvalsh(system.mass_matrix(q, th))[0], (None, 0)), (0, None)))
     assert float(eig(jnp.asarray(thetas), jnp.asarray(qs)).min()) > 0
 
 
