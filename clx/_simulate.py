@@ -15,7 +15,7 @@ import numpy as np
 from ._controller import AbstractController, Desired, Filters, Measurement
 from ._misc import as_float_array
 from ._rk import unrolled
-from ._stack import CLTerm, Schedule, Stack, StackMemory, lambda_min, schedule, stack_regressors
+from ._stack import CLTerm, Schedule, Stack, StackMemory, lambda_min, schedule, segments, stack_regressors
 from ._system import AbstractSystem
 from ._trajectory import AbstractTrajectory
 from ._types import Array, Bool, Float, Int, JointVector, ParamVector, Regressor, Scalar
@@ -81,9 +81,9 @@ class Solution(eqx.Module):
     """A closed-loop run, saved at ``ts`` (the last is ``t1``). After a failure (``status != 0``)
     the saved values past ``t_end`` are NaN. ``y_norm`` is the norm of the theorem's error vector
     (``y = (e, r, theta_tilde)`` for Theorem 1, ``v = (e, e_f, eta, theta_tilde)`` for 2 and 3).
-    ``lambda_min_stack``: ``lambda_min(sum Y_i^T Y_i)`` of the first window as stored at the end:
-    the offline ``Y_df(t_i)`` (known before the run) unless the controller records its own
-    regressors (integral-CL baseline), whose recorded entries replace them."""
+    ``lambda_min_stack``: ``lambda_min(sum Y_i^T Y_i)`` over the first window's recorded entries
+    (instants at or after ``t1`` are never recorded and do not count): the offline ``Y_df(t_i)``
+    unless the controller records its own regressors (integral-CL baseline)."""
 
     ts: Float[Array, " T"]
     q: Float[Array, "T n"]
@@ -289,19 +289,9 @@ def _simulate(
     term = diffrax.ODETerm(closed_loop_vector_field)
     step_controller = _GuardedPID(rtol=rtol, atol=atol, norm=_rms_norm, bound=divergence_bound)
 
-    # Segment boundaries: the recording instants and the save times, merged in time order.
-    # Each segment is one diffeqsolve; at its end the state is saved and/or U_i recorded.
-    rec_times = sched.boundaries(stack, t1)[1:-1]
-    R, T = rec_times.shape[0], ts.shape[0]
-    times = jnp.concatenate([rec_times, ts, jnp.full((1,), t1, dtype)])
-    order = jnp.argsort(times, stable=True)
-    position = jnp.argsort(order)  # where each boundary landed in time order
-    kind = jnp.concatenate([jnp.zeros(R, jnp.int32), jnp.ones(T, jnp.int32), jnp.full((1,), 2, jnp.int32)])
-    window = jnp.concatenate([jnp.asarray(sched.window[:-1]), jnp.zeros(T + 1, jnp.int32)])
-    slot = jnp.concatenate([jnp.asarray(sched.slot[:-1]), jnp.zeros(T + 1, jnp.int32)])
-    tb_all = times[order]
-    ta_all = jnp.concatenate([jnp.zeros((1,), dtype), tb_all[:-1]])
-    xs = (ta_all, tb_all, kind[order], window[order], slot[order])
+    # Segments between the recording instants and the save times, in time order. Each segment is
+    # one diffeqsolve; at its end the state is saved and/or U_i recorded.
+    xs, save_segment = segments(sched, stack, t1, ts)
 
     def segment(carry, x):
         state, memory, status, t_end, steps, dt = carry
@@ -343,7 +333,7 @@ def _simulate(
     status0 = jnp.where(_diverged(state0, divergence_bound), Status.DIVERGED, Status.OK).astype(jnp.int32)
     carry0 = (state0, memory0, status0, jnp.zeros((), dtype), jnp.zeros((), jnp.int32), dt_init)
     (state, memory, status, t_end, steps, _), outs = jax.lax.scan(segment, carry0, xs)
-    saved = jtu.tree_map(lambda a: a[position[R : R + T]], outs)
+    saved = jtu.tree_map(lambda a: a[save_segment], outs)
     after_end = ts > t_end
     saved = jtu.tree_map(
         lambda a: jnp.where(after_end.reshape((-1,) + (1,) * (a.ndim - 1)), jnp.nan, a), saved
@@ -362,7 +352,7 @@ def _simulate(
         status=status,
         t_end=t_end,
         num_steps=steps,
-        lambda_min_stack=lambda_min(memory.Y[0]),
+        lambda_min_stack=lambda_min(memory.Y[0], memory.recorded[0]),
         stack_Y=memory.Y,
         stack_U=memory.U,
         stack_recorded=memory.recorded,

@@ -67,11 +67,25 @@ class Stack(eqx.Module):
         first = float(np.asarray(self.times)[0])  # np: concrete even inside an outer jit/vmap trace
         return max(1, int(np.floor((t1 - first) / float(self.refresh.period))) + 1)
 
+    def window_shifts(self, num_windows: int) -> np.ndarray:
+        """``k T`` for the first ``num_windows`` windows, in float64 on the host (``(1,)`` zeros for
+        a fixed stack)."""
+        if self.refresh is None:
+            return np.zeros(1)
+        return float(self.refresh.period) * np.arange(num_windows, dtype=np.float64)
+
     def window_times(self, num_windows: int) -> Float[Array, "W N"]:
-        """Recording instants of the first ``num_windows`` windows."""
+        """Recording instants of the first ``num_windows`` windows: ``t_i + k T``.
+
+        The shifts ``k T`` are host constants, so inside a traced program each instant is a single
+        addition, rounded the same in every fusion that reads it and equal to the host's
+        ``schedule``. (Computed there as ``t_i + T * k``, XLA contracted the product into an FMA in
+        some fusions and not in others: the stack filter's last save time then exceeded its own
+        end time, and its solve returned NaN.)
+        """
         if self.refresh is None:
             return self.times[None, :]
-        shifts = float(self.refresh.period) * jnp.arange(num_windows, dtype=self.times.dtype)
+        shifts = jnp.asarray(self.window_shifts(num_windows), self.times.dtype)
         return self.times[None, :] + shifts[:, None]
 
 
@@ -113,12 +127,35 @@ def schedule(stack: Stack, t1: float) -> Schedule:
     W, N = stack.num_windows(t1), stack.size
     if is_concrete(stack.times):
         times = np.asarray(stack.times)
-        shifts = 0.0 if stack.refresh is None else stack.refresh.period * np.arange(W)
-        flat = (times[None, :] + np.reshape(shifts, (-1, 1))).reshape(-1)
+        flat = (times[None, :] + stack.window_shifts(W).astype(times.dtype)[:, None]).reshape(-1)
         index = tuple(int(i) for i in np.flatnonzero(flat < t1))
     else:
         index = tuple(range(N))
     return Schedule(num_windows=W, size=N, index=index)
+
+
+def segments(sched: Schedule, stack: Stack, t1: float, ts: Float[Array, " T"]):
+    """The run's segments in time order, as ``simulate`` integrates them.
+
+    The recording instants, the save times ``ts`` and ``t1`` are merged (stable: at equal times a
+    recording ends first); segment ``j`` runs from the previous boundary to ``tb[j]`` and ends with
+    a recording (``kind`` 0, into ``window``/``slot``), a save (1) or ``t1`` (2). Equal boundaries
+    give zero-length segments, which the solver skips (no step). Returns
+    ``((ta, tb, kind, window, slot), save_segment)``, where ``save_segment[k]`` is the segment
+    that ends at ``ts[k]``.
+    """
+    dtype = ts.dtype
+    rec_times = sched.boundaries(stack, t1)[1:-1].astype(dtype)
+    R, T = rec_times.shape[0], ts.shape[0]
+    times = jnp.concatenate([rec_times, ts, jnp.full((1,), t1, dtype)])
+    order = jnp.argsort(times, stable=True)
+    position = jnp.argsort(order)  # where each boundary landed in time order
+    kind = jnp.concatenate([jnp.zeros(R, jnp.int32), jnp.ones(T, jnp.int32), jnp.full((1,), 2, jnp.int32)])
+    window = jnp.concatenate([jnp.asarray(sched.window[:-1]), jnp.zeros(T + 1, jnp.int32)])
+    slot = jnp.concatenate([jnp.asarray(sched.slot[:-1]), jnp.zeros(T + 1, jnp.int32)])
+    tb = times[order]
+    ta = jnp.concatenate([jnp.zeros((1,), dtype), tb[:-1]])
+    return (ta, tb, kind[order], window[order], slot[order]), position[R : R + T]
 
 
 def _regressor_filter_field(t, Ydf, args):
@@ -159,15 +196,41 @@ def information_matrix(Y: Float[Array, "N n p"], mask: Bool[Array, " N"] | None 
     return jnp.einsum("i,inp,inq->pq", w, Y, Y)
 
 
-def lambda_min(Y: Float[Array, "N n p"]) -> Scalar:
-    """``lambda_min(sum_i Y_i^T Y_i)``: positive iff the stack identifies all parameters."""
-    return jnp.linalg.eigvalsh(information_matrix(Y))[0]
+def lambda_min(Y: Float[Array, "N n p"], mask: Bool[Array, " N"] | None = None) -> Scalar:
+    """``lambda_min(sum_i Y_i^T Y_i)`` over the (masked) entries: positive iff they identify all
+    parameters."""
+    return jnp.linalg.eigvalsh(information_matrix(Y, mask))[0]
 
 
-def stack_lambda_min(system, trajectory, stack: Stack, beta) -> Scalar:
-    """``lambda_min`` of the (first window of the) stack, known before any run."""
+def rank_deficient(Y: Float[Array, "N n p"], mask: Bool[Array, " N"] | None = None) -> Bool[Array, ""]:
+    """Whether ``sum_i Y_i^T Y_i`` over the (masked) entries is numerically singular: its smallest
+    eigenvalue is at most ``p eps lambda_max`` (numpy's ``matrix_rank`` tolerance), so the entries
+    do not identify every parameter. ``Solution``'s ``rank_deficient(sol.stack_Y[0],
+    sol.stack_recorded[0])`` asks it of what a run recorded."""
+    eig = jnp.linalg.eigvalsh(information_matrix(Y, mask))
+    p = Y.shape[-1]
+    return eig[0] <= p * jnp.finfo(eig.dtype).eps * jnp.maximum(eig[-1], 0.0)
+
+
+def _recorded_before(stack: Stack, t1: float | None):
+    """Mask of the first window's instants that a run to ``t1`` records (all when ``t1`` is None)."""
+    if t1 is None:
+        return None
+    return jnp.asarray(np.asarray(stack.times) < float(t1))
+
+
+def stack_lambda_min(system, trajectory, stack: Stack, beta, t1: float | None = None) -> Scalar:
+    """``lambda_min`` of the (first window of the) stack, known before any run. With ``t1``, over
+    the instants before ``t1`` only: a run never records the others."""
     Y = filtered_desired_regressor(system, trajectory, beta, stack.times)
-    return lambda_min(Y)
+    return lambda_min(Y, _recorded_before(stack, t1))
+
+
+def stack_rank_deficient(system, trajectory, stack: Stack, beta, t1: float | None = None) -> bool:
+    """Whether the first window's instants (those before ``t1``, when given) leave
+    ``sum Y_i^T Y_i`` singular (``rank_deficient``): known before the run, for a config to warn on."""
+    Y = filtered_desired_regressor(system, trajectory, beta, stack.times)
+    return bool(rank_deficient(Y, _recorded_before(stack, t1)))
 
 
 class StackMemory(eqx.Module):

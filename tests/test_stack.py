@@ -1,3 +1,5 @@
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -76,3 +78,158 @@ def test_bad_stack_times_rejected():
         clx.Stack(times=[0.0, 1.0])
     with pytest.raises(ValueError, match="period"):
         clx.Stack(times=[1.0, 3.0], refresh=clx.Refresh(period=1.0))
+
+
+# --- the schedule: near-coincident recording instants, window starts and save times (issue 10.1) --
+
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+from clx._simulate import _errors_as_nan  # noqa: E402
+from clx._stack import rank_deficient, schedule, segments, stack_rank_deficient  # noqa: E402
+
+ISSUE_STACK = dict(times=np.linspace(0.314159265, 6.283185307, 20), period=6.283185307)  # issue 10, item 1
+
+
+@st.composite
+def schedules(draw):
+    """A stack (fixed or refreshed), a final time and a save grid, drawn to make event times meet:
+    periods equal to the last instant or barely above the span, t1 and save times on an instant or
+    an ulp away from it."""
+    N = draw(st.integers(1, 6))
+    first = draw(st.floats(1e-3, 3.0))
+    gaps = draw(st.lists(st.one_of(st.floats(1e-6, 2.0), st.sampled_from([1e-9, 0.1, np.pi / 10])), min_size=N - 1,
+                         max_size=N - 1))
+    times = first + np.cumsum([0.0] + gaps)
+    span = times[-1] - times[0]
+    period = draw(st.one_of(
+        st.none(),
+        st.just(float(times[-1])) if span < times[-1] else st.none(),  # window k ends where shift k+1 starts
+        st.floats(1e-9, 1e-6).map(lambda d: span + d + 1e-9 * span),
+        st.floats(0.01, 8.0).map(lambda d: span + d),
+    ))
+    instants = times if period is None else (times[None, :] + period * np.arange(12)[:, None]).reshape(-1)
+    near = lambda t: draw(st.sampled_from([t, np.nextafter(t, np.inf), np.nextafter(t, -np.inf), t + 1e-12, t - 1e-12]))  # noqa: E731
+    t1 = draw(st.one_of(st.floats(0.05, 60.0), st.sampled_from(list(instants)).map(near)))
+    t1 = float(max(t1, 1e-3))
+    ts = list(np.linspace(0.0, t1, draw(st.integers(1, 40))))
+    ts += [near(float(t)) for t in draw(st.lists(st.sampled_from(list(instants)), max_size=6))]
+    ts = np.sort(np.clip(ts, 0.0, t1))
+    stack = clx.Stack(times=times, refresh=None if period is None else clx.Refresh(period=period))
+    return stack, t1, ts
+
+
+def _expected_recordings(stack, t1):
+    """Window k's instant i is recorded iff t_i + k T < t1 (independent count of the windows)."""
+    times = np.asarray(stack.times)
+    if stack.refresh is None:
+        return {(0, i): times[i] for i in range(len(times)) if times[i] < t1}
+    T, out, k = stack.refresh.period, {}, 0
+    while times[0] + T * k < t1:
+        out.update({(k, i): times[i] + T * k for i in range(len(times)) if times[i] + T * k < t1})
+        k += 1
+    return out
+
+
+@functools.partial(jax.jit, static_argnums=(0, 2))
+def _traced_plan(sched, stack, t1, ts):
+    """What simulate's traced program sees: its segments, and the windows' instants as the stack
+    filter reads them, with the filter's own check ``saveat.ts <= ts[-1]``."""
+    flat = stack.window_times(sched.num_windows).reshape(-1)
+    return segments(sched, stack, t1, ts), flat, jnp.all(flat <= flat[-1])
+
+
+@settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(schedules())
+def test_schedule_properties(case):
+    stack, t1, ts = case
+    sched = schedule(stack, t1)
+    expected = _expected_recordings(stack, t1)
+    ((ta, tb, kind, window, slot), save_segment), flat, filter_ok = jax.tree_util.tree_map(
+        np.asarray, _traced_plan(sched, stack, t1, jnp.asarray(ts)))
+    # boundaries sorted, from 0 to t1; every segment has non-negative length (zero: no step taken)
+    assert ta[0] == 0.0 and tb[-1] == t1 and kind[-1] == 2
+    assert np.all(tb >= ta) and np.all(ta[1:] == tb[:-1])
+    # every instant before t1 is recorded exactly once per window, at its exact (host float64) time
+    rec = kind == 0
+    pairs = list(zip(window[rec].tolist(), slot[rec].tolist()))
+    assert len(pairs) == len(set(pairs)) and set(pairs) == set(expected)
+    np.testing.assert_array_equal(tb[rec], [expected[p] for p in pairs])
+    assert np.all(tb[rec] < t1)
+    # consecutive recordings are distinct instants: those segments have positive length
+    both = rec[1:] & rec[:-1]
+    assert np.all((tb - ta)[1:][both] > 0)
+    # save times land on their own segments, unchanged
+    np.testing.assert_array_equal(tb[save_segment], ts)
+    assert np.all(kind[save_segment] == 1)
+    # the windows' instants, as the stack filter reads them in the same program, never pass its end
+    # and equal the host's values
+    assert bool(filter_ok)
+    times, W = np.asarray(stack.times), sched.num_windows
+    host = times[None, :] + (0.0 if stack.refresh is None else stack.refresh.period * np.arange(W)[:, None])
+    np.testing.assert_array_equal(flat, host.reshape(-1))
+
+
+def test_refreshed_stack_regressors_are_finite_in_a_traced_run():
+    """Issue 10.1's stack at t1 = 60 needs 10 windows: their regressor filter, traced as inside
+    simulate, returned NaN (its last save time exceeded its end), and every run ended max_steps at t = 0."""
+    system, traj, _ = default_setup()
+    stack = clx.Stack(times=ISSUE_STACK["times"], refresh=clx.Refresh(period=ISSUE_STACK["period"]))
+    assert schedule(stack, 60.0).num_windows == 10
+    with _errors_as_nan():
+        Y = jax.jit(lambda s: clx.stack_regressors(system, traj, s, 5.0, 10))(stack)
+    assert np.all(np.isfinite(np.asarray(Y)))
+    np.testing.assert_allclose(Y[0], clx.filtered_desired_regressor(system, traj, 5.0, stack.times), rtol=1e-8, atol=1e-10)
+
+
+def test_near_coincident_events_run():
+    """Save times an ulp and 1e-12 away from recording instants and a window's start; t1 an ulp
+    after an instant: the run reaches t1 and records each instant before t1 once."""
+    system, traj, _ = default_setup()
+    stack = clx.Stack(times=[0.3, 0.6, 1.0], refresh=clx.Refresh(period=1.0))  # window k ends at k + 1, next starts at k + 1.3
+    t1 = float(np.nextafter(2.6, np.inf))  # just after window 2's second instant
+    ts = np.sort(np.r_[np.linspace(0.0, t1, 14), np.nextafter(0.6, -np.inf), 1.0 + 1e-12, 1.3, np.nextafter(2.0, np.inf)])
+    sol = clx.simulate(system, clx.controllers.FSFB(), traj, stack, q0=jnp.array([0.3, -0.3]), theta_hat0=jnp.zeros(5),
+                       t1=t1, ts=ts, rtol=1e-8, atol=1e-10)
+    assert int(sol.status) == 0 and float(sol.t_end) == t1
+    np.testing.assert_array_equal(np.asarray(sol.stack_recorded), [[1, 1, 1], [1, 1, 1], [1, 1, 0]])
+    assert np.all(np.isfinite(np.asarray(sol.q)))
+
+
+@pytest.mark.slow
+def test_issue_refreshed_stack_runs_to_60s():
+    """The reported case: FSFB default gains, t1 = 60 (ended max_steps at t_end = 0)."""
+    system, traj, _ = default_setup()
+    stack = clx.Stack(times=ISSUE_STACK["times"], refresh=clx.Refresh(period=ISSUE_STACK["period"]))
+    sol = clx.simulate(system, clx.controllers.FSFB(), traj, stack, q0=jnp.array([0.3, -0.3]), theta_hat0=jnp.zeros(5),
+                       t1=60.0)
+    assert int(sol.status) == 0 and float(sol.t_end) == 60.0
+    recorded = np.asarray(sol.stack_recorded)
+    assert recorded.shape == (10, 20) and recorded[:9].all()
+    np.testing.assert_array_equal(recorded[9], ISSUE_STACK["times"] + 9 * ISSUE_STACK["period"] < 60.0)
+    assert recorded[9, 0]  # 56.863 s, where the run got stuck
+
+
+# --- lambda_min over what a run records (issue 10.7) ----------------------------------------------
+
+
+def test_lambda_min_stack_counts_only_recorded_instants():
+    """Stack (0.5, 1, 3), t1 = 2: the instant 3.0 is never recorded. Two instants give 4 equations
+    for 5 parameters, so what is recorded is rank-deficient, although all three are not."""
+    system, traj, _ = default_setup()
+    stack = clx.Stack(times=[0.5, 1.0, 3.0])
+    sol = clx.simulate(system, clx.controllers.FSFB(), traj, stack, q0=jnp.array([0.3, -0.3]), theta_hat0=jnp.zeros(5),
+                       t1=2.0, n_save=5)
+    np.testing.assert_array_equal(np.asarray(sol.stack_recorded), [[True, True, False]])
+    Y = np.asarray(clx.filtered_desired_regressor(system, traj, 5.0, stack.times))
+    eig_recorded = np.linalg.eigvalsh(Y[0].T @ Y[0] + Y[1].T @ Y[1])
+    eig_all = np.linalg.eigvalsh(sum(Yi.T @ Yi for Yi in Y))
+    assert eig_all[0] > 1e-4  # all three identify theta
+    assert abs(float(sol.lambda_min_stack)) <= 1e-12 * eig_recorded[-1]  # 0.0038 before the fix
+    assert float(clx.stack_lambda_min(system, traj, stack, 5.0)) == pytest.approx(eig_all[0], rel=1e-8)
+    assert abs(float(clx.stack_lambda_min(system, traj, stack, 5.0, t1=2.0))) <= 1e-12 * eig_recorded[-1]
+    # the warning helper: before the run from (stack, t1), after it from the recorded entries
+    assert stack_rank_deficient(system, traj, stack, 5.0, t1=2.0)
+    assert not stack_rank_deficient(system, traj, stack, 5.0)
+    assert bool(rank_deficient(sol.stack_Y[0], sol.stack_recorded[0]))
+    assert not bool(rank_deficient(sol.stack_Y[0]))
