@@ -56,11 +56,13 @@ def default_setup():
     return system, traj, stack
 
 
-def integrate_augmented(system, controller, trajectory, cl, q0, theta_hat0, extra0, extra_rhs, ts, rtol=1e-11, atol=1e-12):
+def integrate_augmented(system, controller, trajectory, cl, q0, theta_hat0, extra0, extra_rhs, ts, rtol=1e-11, atol=1e-12,
+                        ctrl0=None):
     """Integrate the closed loop (with a fixed CL term) together with extra states.
 
     ``extra_rhs(t, state, extra, tau, des)`` gives the extra states' derivative; it may use the
-    plant velocity (it is an analysis route, not a controller).
+    plant velocity (it is an analysis route, not a controller). ``ctrl0`` replaces the
+    controller's own initial state (default ``controller.init``).
     """
     args = (system, controller, trajectory, cl)
     dq0 = jnp.zeros_like(q0)
@@ -68,7 +70,8 @@ def integrate_augmented(system, controller, trajectory, cl, q0, theta_hat0, extr
     meas0 = clx.controllers.Measurement(q=q0, dq=dq0 if controller.uses_velocity else None)
     n, p = system.n, system.p
     state0 = clx.ClosedLoopState(
-        q=q0, dq=dq0, tau_f=jnp.zeros(n), Y_df=jnp.zeros((n, p)), ctrl=controller.init(meas0, des0, theta_hat0)
+        q=q0, dq=dq0, tau_f=jnp.zeros(n), Y_df=jnp.zeros((n, p)),
+        ctrl=controller.init(meas0, des0, theta_hat0) if ctrl0 is None else ctrl0,
     )
 
     def rhs(t, y, args):

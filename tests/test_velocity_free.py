@@ -1,10 +1,12 @@
 """The OFB laws run velocity-free; here they are compared with their derivative forms
 (dotThetaGrad, dotThetaComp), integrated alongside with the plant velocity (analysis route)."""
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import scipy.linalg
 
 import clx
 from helpers import default_setup, integrate_augmented, some_cl_term, theta_hat_along
@@ -39,24 +41,44 @@ def test_velocity_free_matches_derivative_form(make):
     np.testing.assert_allclose(th_vf, th_d, rtol=1e-6, atol=1e-7)
 
 
+class ShiftedRamp(clx.trajectories.AbstractTrajectory):
+    """The default trajectory started one second in, so that ``Y_d(0) != 0``."""
+
+    def position(self, t):
+        return clx.trajectories.SinusoidRamp().position(t + 1.0)
+
+
 def test_dropping_psi0_constant_breaks_the_match():
-    """The paper drops psi(0) = th(0) - Gamma Y_d(0)^T e(0); with e(0) != 0 and Y_d(0) != 0
-    that constant matters. Y_d(0) = 0 for the default trajectory, so use a shifted start."""
-
-    class Shifted(clx.trajectories.SinusoidRamp):
-        def position(self, t):
-            return super().position(t + 1.0)
-
-    system = clx.systems.TwoLinkPlanar()
-    traj = Shifted()
+    """The paper drops psi(0) = th(0) - Gamma Y_d(0)^T e(0). Run the velocity-free law both ways
+    (Y_d(0) != 0, e(0) != 0): with psi(0) it follows the derivative form started at th(0); with
+    the paper's psi(0) = th(0) it starts off by Gamma Y_d(0)^T e(0) and does not."""
+    system, traj = clx.systems.TwoLinkPlanar(), ShiftedRamp()
     ctrl = clx.controllers.OFBGradient()
+    cl = some_cl_term(system, traj, ctrl.beta)
+    q0, theta_hat0 = jnp.array([0.5, -0.4]), jnp.array([1.0, 0.1, 0.1, 2.0, 0.5])
     des0 = clx.desired(system, traj, 0.0, True)
-    q0 = jnp.array([0.5, -0.4])
     e0 = des0.qd - q0
-    right = ctrl.init(clx.controllers.Measurement(q0, None), des0, jnp.zeros(5))
-    th0 = ctrl.theta_hat(right, clx.controllers.Measurement(q0, None), des0)
-    np.testing.assert_allclose(th0, 0.0, atol=1e-14)  # psi(0) reproduces theta_hat(0)
-    assert float(jnp.linalg.norm(ctrl.gamma * (des0.Yd.T @ e0))) > 1e-2  # the dropped constant is not zero
+    offset = ctrl.gamma * (des0.Yd.T @ e0)
+    assert float(jnp.linalg.norm(offset)) > 1e-1  # the dropped constant is not zero
+    kept = ctrl.init(clx.controllers.Measurement(q0, None), des0, theta_hat0)
+    dropped = eqx.tree_at(lambda s: s.psi, kept, theta_hat0)
+
+    def extra_rhs(t, s, th_d, tau, des):
+        des = clx.desired(system, traj, t, True)
+        return ctrl.theta_hat_rate(th_d, _eta(ctrl, s, des), des, clx.controllers.Filters(s.tau_f, s.Y_df), cl)
+
+    ts = jnp.linspace(0.0, 3.0, 31)
+    runs = {}
+    for name, ctrl0 in (("kept", kept), ("dropped", dropped)):
+        states, th_d = integrate_augmented(system, ctrl, traj, cl, q0, theta_hat0, theta_hat0, extra_rhs, ts, ctrl0=ctrl0)
+        runs[name] = (theta_hat_along(ctrl, system, traj, states, ts), th_d)
+    th_vf, th_d = runs["kept"]
+    np.testing.assert_allclose(th_vf, th_d, rtol=1e-6, atol=1e-7)
+    # dropped: the two forms differ by d = th_vf - th_d with d' = -Gamma k_theta A d (the CL term
+    # is b - A th), d(0) = Gamma Y_d(0)^T e(0)
+    th_vf, th_d = runs["dropped"]
+    decay = [scipy.linalg.expm(-float(ctrl.gamma * ctrl.k_theta) * np.asarray(cl.A) * t) @ np.asarray(offset) for t in ts]
+    np.testing.assert_allclose(th_vf - th_d, decay, rtol=1e-6, atol=1e-7)
 
 
 @pytest.mark.parametrize("make", [clx.controllers.OFBGradient, clx.controllers.OFBComposite])
