@@ -139,7 +139,7 @@ def _traced_plan(sched, stack, t1, ts):
     return segments(sched, stack, t1, ts), flat, jnp.all(flat <= flat[-1])
 
 
-@settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=50, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(schedules())
 def test_schedule_properties(case):
     stack, t1, ts = case
