@@ -105,8 +105,9 @@ def schedules(draw):
     period = draw(st.one_of(
         st.none(),
         st.just(float(times[-1])) if span < times[-1] else st.none(),  # window k ends where shift k+1 starts
-        st.floats(1e-9, 1e-6).map(lambda d: span + d + 1e-9 * span),
-        st.floats(0.01, 8.0).map(lambda d: span + d),
+        # at most ~200 windows before t1 = 60 (a period of 1e-9 after a one-instant stack would ask for 6e10)
+        st.floats(1e-9, 1e-6).map(lambda d: (span if span > 0.3 else span + 0.3) + d),
+        st.floats(0.3, 8.0).map(lambda d: span + d),
     ))
     instants = times if period is None else (times[None, :] + period * np.arange(12)[:, None]).reshape(-1)
     near = lambda t: draw(st.sampled_from([t, np.nextafter(t, np.inf), np.nextafter(t, -np.inf), t + 1e-12, t - 1e-12]))  # noqa: E731
