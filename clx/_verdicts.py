@@ -16,6 +16,33 @@ Vocabulary (all fractions are over *all* runs of the batch unless "of ok runs" i
   decreasing is "not converged yet", which is never evidence of failure.
 - *certified*: ``certified_rate > 0``, i.e. ``|y(t)| <= kappa |y(0)| exp(-c t)`` holds over the
   whole run for some ``c > 0`` with the theorem's own ``kappa``.
+
+Every rule is stated on the exact two-sided ``CONFIDENCE`` (95 %) Clopper-Pearson interval
+``[lo, hi]`` of the fraction it reads (``clx.stats.binomial_ci`` of ``k`` runs out of ``n``), in the
+direction that makes a verdict only as strong as its evidence (with few runs the answer is
+*inconclusive*):
+
+- a fraction *clears* a threshold when ``lo >= threshold`` (shown to be at least it);
+- a fraction is *below* a threshold when ``hi < threshold`` (shown to be under it).
+
+The rules (``*_CRITERION`` below are the texts the report prints):
+
+- Theorems 1/2 (exponential) and 3 (asymptotic): **holds** if the meeting fraction clears
+  ``HOLD_FRACTION`` (0.95); **fails** if the floor fraction clears ``FAIL_FRACTION`` (0.05), or the
+  diverged fraction does (gains inside the theorem's conditions), or (Theorems 1/2) the fraction
+  violating the bound for every ``c > 0`` does; otherwise **inconclusive**.
+- The stack: **holds** if every placement has ``lambda_min > 0`` and its converged fraction clears
+  ``HOLD_FRACTION``; **fails** if some placement with ``lambda_min > 0`` has a floor fraction that
+  clears ``FAIL_FRACTION``, or none has ``lambda_min > 0``; otherwise **inconclusive**.
+- Semi-global: a radius bin is *covered* when some gain's success fraction there clears
+  ``HOLD_FRACTION``, *hopeless* when every gain's is below it; a larger gain *breaks* a run when
+  the smaller gain clears ``HOLD_FRACTION`` and the larger's upper bound is below the smaller's
+  lower bound minus ``FAIL_FRACTION``; the largest gains *do worse* when their upper bound is below
+  the best gain's lower bound minus ``FAIL_FRACTION``. **holds** if every bin is covered and no
+  gain breaks a run; **fails** if some bin is hopeless and its largest gains do worse; otherwise
+  **inconclusive**. The verdict also reports, per gain, the largest ``|e(0)|`` radius certified
+  at 95 % (``clx.stats.certified_radius``, rule ``RADIUS_RULE``: every shell below it clears
+  ``HOLD_FRACTION`` on its own).
 """
 
 from __future__ import annotations
@@ -26,6 +53,8 @@ import math
 import numpy as np
 import pandas as pd
 
+from ._stats import binomial_ci, certified_radius, fraction_ci
+
 HOLD_FRACTION = 0.95
 FAIL_FRACTION = 0.05
 ZERO_TOL = 1e-3  # converged: |theta_tilde(t1)| <= ZERO_TOL |theta|
@@ -35,7 +64,31 @@ ASYMPTOTIC_REDUCTION = 1e-2  # Theorem 3: final error <= 1e-2 of the initial err
 E_ABS_TOL = 1e-4  # rad: tracking error counted as zero below this, whatever |e(0)|
 LAMBDA_MIN_POSITIVE = 1e-10  # lambda_min(sum Y_i^T Y_i) counted as positive above this
 
+CONFIDENCE = 0.95  # two-sided level of every interval a verdict rests on
+RADIUS_RULE = "bins"  # clx.stats.certified_radius: every |e(0)| shell must clear on its own
+
 HOLDS, FAILS, INCONCLUSIVE = "holds", "fails", "inconclusive"
+CI_TEXT = f"{CONFIDENCE:.0%} CI"
+
+
+def interval(mask) -> dict:
+    """``{k, n, fraction, ci_lo, ci_hi}`` of a per-run boolean column at ``CONFIDENCE``."""
+    return fraction_ci(np.asarray(mask), CONFIDENCE)
+
+
+def clears(ci: dict, threshold: float) -> bool:
+    """The fraction is shown to be at least ``threshold``: its lower bound is ``>= threshold``."""
+    return bool(ci["n"] > 0 and ci["ci_lo"] >= threshold)
+
+
+def below(ci: dict, threshold: float) -> bool:
+    """The fraction is shown to be under ``threshold``: its upper bound is ``< threshold``."""
+    return bool(ci["n"] > 0 and ci["ci_hi"] < threshold)
+
+
+def evidence(ci: dict, what: str) -> str:
+    """``"256/256 runs on a floor, 95 % CI [0.986, 1.000]"``."""
+    return f"{ci['k']}/{ci['n']} runs {what}, {CI_TEXT} [{ci['ci_lo']:.3f}, {ci['ci_hi']:.3f}]"
 
 
 @dataclasses.dataclass
@@ -48,11 +101,6 @@ class Verdict:
 
     def line(self) -> str:
         return f"Verdict: {self.verdict} ({self.reason})"
-
-
-def _frac(mask, total) -> float:
-    total = int(total)
-    return float(np.sum(np.asarray(mask, bool))) / total if total else math.nan
 
 
 def _status(df: pd.DataFrame) -> pd.Series:
@@ -114,95 +162,120 @@ def stalled_from_median(ts, median) -> bool | None:
     return bool(end > STALL_RATIO * half)
 
 
+_BOUNDS = (
+    f"Every fraction is read through its exact two-sided {CONFIDENCE:.0%} Clopper-Pearson interval "
+    f"[lo, hi]: a fraction *clears* x when lo >= x, and is *below* x when hi < x."
+)
+_FLOOR_TEXT = (
+    f"`|theta_tilde(t1)| > {FLOOR_TOL:g} |theta|` and stalled: `|theta_tilde(t1)| > {STALL_RATIO:g} "
+    f"|theta_tilde(t1/2)|`, per run where its trajectory is saved, else for the batch median"
+)
+
 EXPONENTIAL_CRITERION = (
-    f"Decided before the runs. Let *meets* = status ok, `rate_e > 0`, `rate_theta > 0`, "
+    f"Decided before the runs. {_BOUNDS} Let *meets* = status ok, `rate_e > 0`, `rate_theta > 0`, "
     f"`|theta_tilde(t1)| <= {ZERO_TOL:g} |theta|` and `certified_rate > 0` (the bound with the "
-    f"theorem's own kappa holds for some c > 0). **holds** if >= {HOLD_FRACTION:.0%} of all runs "
-    f"meet it. **fails** if >= {FAIL_FRACTION:.0%} of all runs diverge in a batch whose gains "
-    f"satisfy the theorem's gain conditions (divergence with other gains only makes it "
-    f"inconclusive), or >= {FAIL_FRACTION:.0%} violate the bound for every c > 0 "
-    f"(`certified_rate <= 0`), or >= {FAIL_FRACTION:.0%} end on a floor "
-    f"(`|theta_tilde(t1)| > {FLOOR_TOL:g} |theta|` and stalled: "
-    f"`|theta_tilde(t1)| > {STALL_RATIO:g} |theta_tilde(t1/2)|`, per run where its trajectory is saved, "
-    f"else for the batch median). Otherwise **inconclusive** (e.g. too many runs hit the "
-    f"step limit, or errors still decreasing at t1)."
+    f"theorem's own kappa holds for some c > 0). **holds** if the fraction of all runs that meet it "
+    f"clears {HOLD_FRACTION:g} (its {CONFIDENCE:.0%} lower bound is >= {HOLD_FRACTION:g}). **fails** if "
+    f"the fraction of runs that diverge clears {FAIL_FRACTION:g} in a batch whose gains satisfy the "
+    f"theorem's gain conditions (divergence with other gains only makes it inconclusive), or the "
+    f"fraction that violate the bound for every c > 0 (`certified_rate <= 0`) clears {FAIL_FRACTION:g}, "
+    f"or the fraction on a floor ({_FLOOR_TEXT}) clears {FAIL_FRACTION:g}. Otherwise **inconclusive** "
+    f"(too few runs to clear a bound, too many runs hit the step limit, or errors still decreasing at t1)."
 )
 
 ASYMPTOTIC_CRITERION = (
-    f"Decided before the runs. Theorem 3 claims asymptotic (not exponential) convergence, so "
+    f"Decided before the runs. {_BOUNDS} Theorem 3 claims asymptotic (not exponential) convergence, so "
     f"rates are not required. Let *meets* = status ok, `|e(t1)| <= max({ASYMPTOTIC_REDUCTION:g} "
     f"|e(0)|, {E_ABS_TOL:g})`, `|theta_tilde(t1)| <= {ASYMPTOTIC_REDUCTION:g} |theta_tilde(0)|` and "
-    f"a decreasing trend (`rate_e > 0`, `rate_theta > 0`). **holds** if >= {HOLD_FRACTION:.0%} of "
-    f"runs meet it. **fails** if >= {FAIL_FRACTION:.0%} diverge in a batch whose gains satisfy the "
-    f"theorem's conditions, or >= {FAIL_FRACTION:.0%} end on a floor (`|theta_tilde(t1)| > {FLOOR_TOL:g} |theta|` and stalled, "
-    f"`|theta_tilde(t1)| > {STALL_RATIO:g} |theta_tilde(t1/2)|`). Otherwise **inconclusive**."
+    f"a decreasing trend (`rate_e > 0`, `rate_theta > 0`). **holds** if the meeting fraction clears "
+    f"{HOLD_FRACTION:g}. **fails** if the diverged fraction clears {FAIL_FRACTION:g} in a batch whose "
+    f"gains satisfy the theorem's conditions, or the fraction on a floor ({_FLOOR_TEXT}) clears "
+    f"{FAIL_FRACTION:g}. Otherwise **inconclusive**."
 )
 
 
 def _base_numbers(df: pd.DataFrame) -> dict:
+    """The batch's fractions (``numbers[key]``) and their intervals (``numbers["ci"][key]``:
+    ``{k, n, fraction, ci_lo, ci_hi}``)."""
     st = _status(df)
     n = len(df)
     ok = st == "ok"
     rel = df["theta_tilde_final"] / df["theta_norm"]
-    return dict(
-        n=n,
-        ok=_frac(ok, n),
-        diverged=_frac(st == "diverged", n),
-        max_steps=_frac(st == "max_steps", n),
-        rate_e_pos=_frac(ok & (df["rate_e"] > 0), n),
-        rate_theta_pos=_frac(ok & (df["rate_theta"] > 0), n),
-        converged=_frac(converged_mask(df), n),
-        certified=_frac(ok & (df["certified_rate"] > 0), n),
-        bound_violated=_frac(ok & (df["certified_rate"] <= 0), n),
+    masks = dict(
+        ok=ok,
+        diverged=st == "diverged",
+        max_steps=st == "max_steps",
+        rate_e_pos=ok & (df["rate_e"] > 0),
+        rate_theta_pos=ok & (df["rate_theta"] > 0),
+        converged=converged_mask(df),
+        certified=ok & (df["certified_rate"] > 0),
+        bound_violated=ok & (df["certified_rate"] <= 0),
+    )
+    nums = dict(n=n, ci={})
+    for key, mask in masks.items():
+        _put(nums, key, mask)
+    nums.update(
         theta_rel_median=float(np.nanmedian(rel[ok])) if ok.any() else math.nan,
         theta_rel_p95=float(np.nanpercentile(rel[ok], 95)) if ok.any() else math.nan,
     )
+    return nums
+
+
+def _put(nums: dict, key: str, mask) -> dict:
+    ci = interval(mask)
+    nums[key] = ci["fraction"]
+    nums["ci"][key] = ci
+    return ci
+
+
+def _convergence_verdict(df, stalled, claim, in_hypotheses, meets, criterion, bound_rule: bool) -> Verdict:
+    """The shared rule of Theorems 1-3 (``EXPONENTIAL_CRITERION`` / ``ASYMPTOTIC_CRITERION``)."""
+    nums = _base_numbers(df)
+    ci_meets = _put(nums, "meets", meets)
+    ci_floor = _put(nums, "floor", floor_mask(df, stalled))
+    nums["stalled"] = _stall_summary(stalled)
+    if nums["n"] == 0:
+        return Verdict(claim, INCONCLUSIVE, "no runs", criterion, nums)
+    ci = nums["ci"]
+    fails = []
+    if in_hypotheses and clears(ci["diverged"], FAIL_FRACTION):
+        fails.append(evidence(ci["diverged"], "diverged"))
+    if bound_rule and clears(ci["bound_violated"], FAIL_FRACTION):
+        fails.append(evidence(ci["bound_violated"], "violate the bound with the theorem's kappa for every c > 0"))
+    if clears(ci_floor, FAIL_FRACTION):
+        fails.append(evidence(ci_floor, "on a parameter-error floor") + f" (median |theta_tilde|/|theta| "
+                     f"{nums['theta_rel_median']:.3g}, stalled over the second half)")
+    if fails:
+        return Verdict(claim, FAILS, "; ".join(fails) + f": lower bound >= {FAIL_FRACTION:g}", criterion, nums)
+    if clears(ci_meets, HOLD_FRACTION):
+        return Verdict(claim, HOLDS, evidence(ci_meets, "meet every condition") + f": lower bound >= {HOLD_FRACTION:g}",
+                       criterion, nums)
+    why = evidence(ci_meets, "meet every condition") + f": lower bound < {HOLD_FRACTION:g}"
+    if ci_floor["k"]:
+        why += f"; {evidence(ci_floor, 'on a floor')}: lower bound < {FAIL_FRACTION:g}"
+    if clears(ci["diverged"], FAIL_FRACTION) and not in_hypotheses:
+        why += f"; {evidence(ci['diverged'], 'diverged')}, but these gains do not satisfy the theorem's conditions"
+    if bound_rule and nums["max_steps"] > 0:
+        why += f"; {evidence(ci['max_steps'], 'hit the step limit')}"
+    st = _stall_summary(stalled)
+    if st is False or (isinstance(st, float) and st < FAIL_FRACTION):
+        why += "; parameter errors still decreasing at t1 (no floor), horizon too short to tell"
+    elif st is None and bound_rule:
+        why += "; stall of the parameter error could not be assessed"
+    return Verdict(claim, INCONCLUSIVE, why, criterion, nums)
 
 
 def exponential_verdict(df: pd.DataFrame, stalled, claim: str = "exponential", in_hypotheses: bool = True) -> Verdict:
     """Theorems 1 and 2: exponential convergence of ``y`` (or ``v``) with the bound (th01)/(th02).
     ``in_hypotheses``: whether the batch's gains satisfy the theorem's gain conditions; only then
     does divergence count against the claim (outside them it makes the verdict inconclusive)."""
-    nums = _base_numbers(df)
-    n = nums["n"]
     meets = converged_mask(df) & (df["rate_e"] > 0) & (df["rate_theta"] > 0) & (df["certified_rate"] > 0)
-    nums["meets"] = _frac(meets, n)
-    nums["floor"] = _frac(floor_mask(df, stalled), n)
-    nums["stalled"] = _stall_summary(stalled)
-    if n == 0:
-        return Verdict(claim, INCONCLUSIVE, "no runs", EXPONENTIAL_CRITERION, nums)
-    fails = []
-    if nums["diverged"] >= FAIL_FRACTION and in_hypotheses:
-        fails.append(f"{nums['diverged']:.1%} of runs diverged")
-    if nums["bound_violated"] >= FAIL_FRACTION:
-        fails.append(f"bound with the theorem's kappa violated for every c > 0 in {nums['bound_violated']:.1%}")
-    if nums["floor"] >= FAIL_FRACTION:
-        fails.append(
-            f"{nums['floor']:.1%} end on a parameter-error floor (median |theta_tilde|/|theta| "
-            f"{nums['theta_rel_median']:.3g}, stalled over the second half)"
-        )
-    if fails:
-        return Verdict(claim, FAILS, "; ".join(fails), EXPONENTIAL_CRITERION, nums)
-    if nums["meets"] >= HOLD_FRACTION:
-        return Verdict(claim, HOLDS, f"{nums['meets']:.1%} of runs meet every condition", EXPONENTIAL_CRITERION, nums)
-    why = f"only {nums['meets']:.1%} meet every condition"
-    if nums["diverged"] >= FAIL_FRACTION and not in_hypotheses:
-        why += f"; {nums['diverged']:.1%} diverged, but these gains do not satisfy the theorem's conditions"
-    if nums["max_steps"] > 0:
-        why += f"; {nums['max_steps']:.1%} hit the step limit"
-    st = _stall_summary(stalled)
-    if st is False or (isinstance(st, float) and st < FAIL_FRACTION):
-        why += "; parameter errors still decreasing at t1 (no floor), horizon too short to tell"
-    elif st is None:
-        why += "; stall of the parameter error could not be assessed"
-    return Verdict(claim, INCONCLUSIVE, why, EXPONENTIAL_CRITERION, nums)
+    return _convergence_verdict(df, stalled, claim, in_hypotheses, meets, EXPONENTIAL_CRITERION, bound_rule=True)
 
 
 def asymptotic_verdict(df: pd.DataFrame, stalled, claim: str = "asymptotic", in_hypotheses: bool = True) -> Verdict:
     """Theorem 3: uniform asymptotic convergence of ``e`` and ``theta_tilde`` to zero
     (``in_hypotheses`` as for ``exponential_verdict``)."""
-    nums = _base_numbers(df)
-    n = nums["n"]
     ok = _status(df) == "ok"
     e_tol = np.maximum(ASYMPTOTIC_REDUCTION * df["e0"], E_ABS_TOL)
     meets = (
@@ -212,43 +285,20 @@ def asymptotic_verdict(df: pd.DataFrame, stalled, claim: str = "asymptotic", in_
         & (df["rate_e"] > 0)
         & (df["rate_theta"] > 0)
     )
-    nums["meets"] = _frac(meets, n)
-    nums["floor"] = _frac(floor_mask(df, stalled), n)
-    nums["stalled"] = _stall_summary(stalled)
-    if n == 0:
-        return Verdict(claim, INCONCLUSIVE, "no runs", ASYMPTOTIC_CRITERION, nums)
-    fails = []
-    if nums["diverged"] >= FAIL_FRACTION and in_hypotheses:
-        fails.append(f"{nums['diverged']:.1%} of runs diverged")
-    if nums["floor"] >= FAIL_FRACTION:
-        fails.append(
-            f"{nums['floor']:.1%} end on a parameter-error floor (median |theta_tilde|/|theta| "
-            f"{nums['theta_rel_median']:.3g}, stalled over the second half)"
-        )
-    if fails:
-        return Verdict(claim, FAILS, "; ".join(fails), ASYMPTOTIC_CRITERION, nums)
-    if nums["meets"] >= HOLD_FRACTION:
-        return Verdict(claim, HOLDS, f"{nums['meets']:.1%} of runs meet every condition", ASYMPTOTIC_CRITERION, nums)
-    why = f"only {nums['meets']:.1%} meet every condition"
-    if nums["diverged"] >= FAIL_FRACTION and not in_hypotheses:
-        why += f"; {nums['diverged']:.1%} diverged, but these gains do not satisfy the theorem's conditions"
-    st = _stall_summary(stalled)
-    if st is False or (isinstance(st, float) and st < FAIL_FRACTION):
-        why += "; errors still decreasing at t1, horizon too short to tell"
-    return Verdict(claim, INCONCLUSIVE, why, ASYMPTOTIC_CRITERION, nums)
+    return _convergence_verdict(df, stalled, claim, in_hypotheses, meets, ASYMPTOTIC_CRITERION, bound_rule=False)
 
 
 STACK_CRITERION = (
-    f"Decided before the runs. The claim: instants chosen offline make "
+    f"Decided before the runs. {_BOUNDS} The claim: instants chosen offline make "
     f"`lambda_min(sum Y_i^T Y_i) > 0`, which removes the need for initial excitation, i.e. the "
     f"estimate converges to the true parameters with no excitation condition on the actual "
     f"states. Evaluated per stack placement (early, late, spread instants) on the Theorem-1 law. "
-    f"**holds** if every placement has `lambda_min > {LAMBDA_MIN_POSITIVE:g}` and, for each, "
-    f">= {HOLD_FRACTION:.0%} of runs converge (`|theta_tilde(t1)| <= {ZERO_TOL:g} |theta|`). "
-    f"**fails** if some placement with `lambda_min > 0` has >= {FAIL_FRACTION:.0%} of runs on a "
-    f"floor (`|theta_tilde(t1)| > {FLOOR_TOL:g} |theta|` and stalled, "
-    f"`|theta_tilde(t1)| > {STALL_RATIO:g} |theta_tilde(t1/2)|`), or no placement reaches `lambda_min > 0`. Otherwise "
-    f"**inconclusive**."
+    f"**holds** if every placement has `lambda_min > {LAMBDA_MIN_POSITIVE:g}` and, for each, the "
+    f"fraction of runs that converge (`|theta_tilde(t1)| <= {ZERO_TOL:g} |theta|`) clears {HOLD_FRACTION:g}. "
+    f"**fails** if some placement with `lambda_min > 0` has a fraction on a floor "
+    f"(`|theta_tilde(t1)| > {FLOOR_TOL:g} |theta|` and stalled, "
+    f"`|theta_tilde(t1)| > {STALL_RATIO:g} |theta_tilde(t1/2)|`) that clears {FAIL_FRACTION:g}, or no "
+    f"placement reaches `lambda_min > 0`. Otherwise **inconclusive**."
 )
 
 
@@ -261,75 +311,116 @@ def stack_verdict(groups: list[dict]) -> Verdict:
     rows = {}
     for g in groups:
         df = g["df"]
-        rows[g["label"]] = dict(
-            lambda_min=float(g["lambda_min"]),
-            converged=_frac(converged_mask(df), len(df)),
-            floor=_frac(floor_mask(df, g["stalled"]), len(df)),
-            stalled=_stall_summary(g["stalled"]),
-        )
+        conv, floor = interval(converged_mask(df)), interval(floor_mask(df, g["stalled"]))
+        rows[g["label"]] = dict(lambda_min=float(g["lambda_min"]), converged=conv["fraction"], floor=floor["fraction"],
+                                stalled=_stall_summary(g["stalled"]), ci=dict(converged=conv, floor=floor))
     nums = dict(placements=rows)
     positive = {k: v for k, v in rows.items() if v["lambda_min"] > LAMBDA_MIN_POSITIVE}
     if not positive:
         return Verdict(claim, FAILS, "no placement gives lambda_min > 0", STACK_CRITERION, nums)
-    floors = {k: v for k, v in positive.items() if v["floor"] >= FAIL_FRACTION}
+    floors = {k: v for k, v in positive.items() if clears(v["ci"]["floor"], FAIL_FRACTION)}
     if floors:
-        desc = ", ".join(f"{k}: {v['floor']:.0%} on a floor" for k, v in floors.items())
-        return Verdict(
-            claim, FAILS, f"lambda_min > 0 yet theta_tilde settles at a floor ({desc})", STACK_CRITERION, nums
-        )
-    if len(positive) == len(rows) and all(v["converged"] >= HOLD_FRACTION for v in rows.values()):
-        return Verdict(claim, HOLDS, "every placement has lambda_min > 0 and converges", STACK_CRITERION, nums)
-    desc = ", ".join(f"{k}: {v['converged']:.0%} converged" for k, v in rows.items())
+        desc = "; ".join(f"{k}: {evidence(v['ci']['floor'], 'on a floor')}" for k, v in floors.items())
+        return Verdict(claim, FAILS, f"lambda_min > 0 yet theta_tilde settles at a floor ({desc}: lower bound >= "
+                                     f"{FAIL_FRACTION:g})", STACK_CRITERION, nums)
+    desc = "; ".join(f"{k}: {evidence(v['ci']['converged'], 'converged')}" for k, v in rows.items())
+    if len(positive) == len(rows) and all(clears(v["ci"]["converged"], HOLD_FRACTION) for v in rows.values()):
+        return Verdict(claim, HOLDS, f"every placement has lambda_min > 0 and converges ({desc}: lower bounds >= "
+                                     f"{HOLD_FRACTION:g})", STACK_CRITERION, nums)
     return Verdict(claim, INCONCLUSIVE, desc, STACK_CRITERION, nums)
 
 
 SEMIGLOBAL_CRITERION = (
-    f"Decided before the runs. Semi-global: for every initial-error radius some gain works. "
+    f"Decided before the runs. {_BOUNDS} Semi-global: for every initial-error radius some gain works. "
     f"A run *succeeds* if ok, `|e(t1)| <= max({ASYMPTOTIC_REDUCTION:g} |e(0)|, {E_ABS_TOL:g})` and "
-    f"`rate_e > 0`. **holds** if every radius bin has a gain in the grid with >= {HOLD_FRACTION:.0%} "
-    f"success and, at every radius, success does not drop by more than {FAIL_FRACTION:.0%} from a "
-    f"gain to the next larger one when the smaller already succeeds (more gain never breaks it). "
-    f"**fails** if at some radius the largest gains do worse than smaller ones by more than "
-    f"{FAIL_FRACTION:.0%} *and* no gain reaches {HOLD_FRACTION:.0%} there (raising the gain, as the "
-    f"remark prescribes, does not recover the run). Otherwise **inconclusive** (a finite grid "
-    f"cannot refute the existence of a larger working gain)."
+    f"`rate_e > 0`. Per radius bin: *covered* if some gain's success fraction clears {HOLD_FRACTION:g}; "
+    f"*hopeless* if every gain's is below {HOLD_FRACTION:g}; a larger gain *breaks* a working run if "
+    f"the next smaller gain clears {HOLD_FRACTION:g} and the larger's upper bound is below the smaller's "
+    f"lower bound minus {FAIL_FRACTION:g}; the largest gain *does worse* if its upper bound is below the best "
+    f"gain's lower bound minus {FAIL_FRACTION:g}. **holds** if every bin is covered and no gain breaks a "
+    f"working run. **fails** if some bin is hopeless and its largest gain does worse (raising the gain, as "
+    f"the remark prescribes, does not recover the run). Otherwise **inconclusive** (a finite grid cannot "
+    f"refute the existence of a larger working gain). Reported with it, per gain: the largest `|e(0)|` "
+    f"radius certified at {CONFIDENCE:.0%}, the largest bin edge below which every bin's success fraction "
+    f"clears {HOLD_FRACTION:g} (`clx.stats.certified_radius`, rule `{RADIUS_RULE}`)."
 )
 
 
-def semiglobal_verdict(table: pd.DataFrame, claim: str = "semiglobal") -> Verdict:
-    """``table``: rows (radius bin, gain) with columns ``radius``, ``gain``, ``success``, ``n``."""
+def semiglobal_cells(table: pd.DataFrame) -> pd.DataFrame:
+    """``table`` (rows: radius bin, gain; ``success`` fraction, ``n`` and optionally ``k``) with
+    ``k``, ``ci_lo``, ``ci_hi`` at ``CONFIDENCE``."""
+    t = table.copy()
+    if "k" not in t:
+        t["k"] = np.round(t["success"] * t["n"]).astype(int)
+    t["ci_lo"], t["ci_hi"] = binomial_ci(t["k"].to_numpy(int), t["n"].to_numpy(int), CONFIDENCE)
+    return t
+
+
+def radius_certificates(runs: pd.DataFrame, edges) -> dict:
+    """Per gain, ``clx.stats.certified_radius`` of the semi-global success (``runs``: columns
+    ``e0``, ``gain``, ``success``) over the ``|e(0)|`` shells ``edges``."""
+    return {g: certified_radius(r["e0"].to_numpy(float), r["success"].to_numpy(bool), edges,
+                                threshold=HOLD_FRACTION, confidence=CONFIDENCE, rule=RADIUS_RULE)
+            for g, r in runs.groupby("gain")}
+
+
+def _cell(t: pd.DataFrame, r, g) -> dict:
+    row = t[(t["radius"] == r) & (t["gain"] == g)].iloc[0]
+    return dict(k=int(row["k"]), n=int(row["n"]), fraction=float(row["success"]), ci_lo=float(row["ci_lo"]),
+                ci_hi=float(row["ci_hi"]))
+
+
+def semiglobal_verdict(table: pd.DataFrame, claim: str = "semiglobal", runs: pd.DataFrame | None = None,
+                       edges=None) -> Verdict:
+    """``table``: rows (radius bin, gain) with columns ``radius``, ``gain``, ``success``, ``n``
+    (and ``k``). ``runs`` (columns ``e0``, ``gain``, ``success`` per run) with ``edges`` adds the
+    certified radius per gain (``numbers["certified_radius"]``) to the reason."""
     if table is None or len(table) == 0:
         return Verdict(claim, INCONCLUSIVE, "no semi-global grid results", SEMIGLOBAL_CRITERION, {})
-    piv = table.pivot_table(index="radius", columns="gain", values="success", aggfunc="mean").sort_index(axis=1)
-    best = piv.max(axis=1)
-    nums = dict(best_success=best.to_dict())
-    uncovered = [r for r, b in best.items() if not (b >= HOLD_FRACTION)]
-    worse_with_gain, breaks = [], []
-    for r, row in piv.iterrows():
-        vals = row.to_numpy(float)
-        for a, b in zip(vals[:-1], vals[1:]):
-            if np.isfinite(a) and np.isfinite(b) and a >= HOLD_FRACTION and b < a - FAIL_FRACTION:
+    t = semiglobal_cells(table)
+    gains = sorted(t["gain"].unique())
+    uncovered, hopeless, breaks, worse_with_gain, best = [], [], [], [], {}
+    for r in sorted(t["radius"].unique()):
+        cells = [(g, _cell(t, r, g)) for g in gains if ((t["radius"] == r) & (t["gain"] == g)).any()]
+        top = max(cells, key=lambda gc: gc[1]["ci_lo"])
+        best[r] = top[1]
+        if not clears(top[1], HOLD_FRACTION):
+            uncovered.append(r)
+        if all(below(c, HOLD_FRACTION) for _, c in cells):
+            hopeless.append(r)
+        for (_, a), (_, b) in zip(cells[:-1], cells[1:]):
+            if clears(a, HOLD_FRACTION) and b["ci_hi"] < a["ci_lo"] - FAIL_FRACTION:
                 breaks.append(r)
                 break
-        finite = vals[np.isfinite(vals)]
-        if finite.size >= 2 and finite[-1] < finite.max() - FAIL_FRACTION:
+        if len(cells) >= 2 and cells[-1][1]["ci_hi"] < top[1]["ci_lo"] - FAIL_FRACTION:
             worse_with_gain.append(r)
-    nums.update(uncovered=uncovered, breaks=breaks, worse_with_gain=worse_with_gain)
-    hard = [r for r in uncovered if r in worse_with_gain]
+    nums = dict(best_success={r: c["fraction"] for r, c in best.items()}, best_ci=best, uncovered=uncovered,
+                hopeless=hopeless, breaks=breaks, worse_with_gain=worse_with_gain)
+    radius_text = ""
+    if runs is not None and edges is not None and len(runs):
+        certs = radius_certificates(runs, edges)
+        nums["certified_radius"] = {g: c["radius"] for g, c in certs.items()}
+        radius_text = (f"; largest |e(0)| radius certified at {CONFIDENCE:.0%} per gain: "
+                       + ", ".join(f"{g:g}: {c['radius']:.3g} rad" for g, c in certs.items()))
+
+    def at(rs):
+        return ", ".join(f"{r:.3g} ({best[r]['k']}/{best[r]['n']}, {CI_TEXT} [{best[r]['ci_lo']:.3f}, "
+                         f"{best[r]['ci_hi']:.3f}] for the best gain)" for r in rs)
+
+    hard = [r for r in hopeless if r in worse_with_gain]
     if hard:
-        return Verdict(
-            claim, FAILS,
-            f"at radius {', '.join(f'{r:.3g}' for r in hard)} no gain reaches {HOLD_FRACTION:.0%} and larger gains do worse",
-            SEMIGLOBAL_CRITERION, nums,
-        )
+        return Verdict(claim, FAILS, f"at radius {at(hard)} every gain is below {HOLD_FRACTION:g} and the largest gain "
+                                     f"does worse{radius_text}", SEMIGLOBAL_CRITERION, nums)
     if not uncovered and not breaks:
-        return Verdict(claim, HOLDS, "every radius has a working gain; more gain never breaks it", SEMIGLOBAL_CRITERION, nums)
+        return Verdict(claim, HOLDS, f"every radius has a gain whose success clears {HOLD_FRACTION:g} (weakest: "
+                                     f"{at([min(best, key=lambda r: best[r]['ci_lo'])])}); more gain never breaks it"
+                                     f"{radius_text}", SEMIGLOBAL_CRITERION, nums)
     why = []
     if uncovered:
-        why.append(f"no gain in the grid reaches {HOLD_FRACTION:.0%} at radius {', '.join(f'{r:.3g}' for r in uncovered)}")
+        why.append(f"no gain in the grid clears {HOLD_FRACTION:g} at radius {at(uncovered)}")
     if breaks:
         why.append(f"raising the gain breaks a working run at radius {', '.join(f'{r:.3g}' for r in breaks)}")
-    return Verdict(claim, INCONCLUSIVE, "; ".join(why), SEMIGLOBAL_CRITERION, nums)
+    return Verdict(claim, INCONCLUSIVE, "; ".join(why) + radius_text, SEMIGLOBAL_CRITERION, nums)
 
 
 COMBINE_RULE = (

@@ -60,9 +60,9 @@ def test_per_run_stall_series():
     df = table(n=100, floor_frac=0.5)
     stalled = pd.Series(np.r_[np.ones(3), np.zeros(97)])  # only 3 of the 50 high runs stalled
     assert V.exponential_verdict(df, stalled).verdict == V.INCONCLUSIVE
-    stalled = pd.Series(np.r_[np.ones(10), np.full(90, np.nan)])
+    stalled = pd.Series(np.r_[np.ones(15), np.full(85, np.nan)])  # 15/100: 95 % lower bound 0.086 >= 0.05
     v = V.exponential_verdict(df, stalled)
-    assert v.verdict == V.FAILS and v.numbers["floor"] == pytest.approx(0.10)
+    assert v.verdict == V.FAILS and v.numbers["floor"] == pytest.approx(0.15)
 
 
 def test_stall_tests():
@@ -101,10 +101,10 @@ def test_stack_verdicts():
 
 
 def test_semiglobal_verdicts():
-    rows = [dict(radius=r, gain=g, success=1.0, n=10) for r in (0.5, 1.0) for g in (1, 2)]
+    rows = [dict(radius=r, gain=g, success=1.0, n=100) for r in (0.5, 1.0) for g in (1, 2)]
     assert V.semiglobal_verdict(pd.DataFrame(rows)).verdict == V.HOLDS
-    rows = [dict(radius=1.0, gain=1, success=0.6, n=10), dict(radius=1.0, gain=2, success=0.2, n=10),
-            dict(radius=0.5, gain=1, success=1.0, n=10), dict(radius=0.5, gain=2, success=1.0, n=10)]
+    rows = [dict(radius=1.0, gain=1, success=0.6, n=100), dict(radius=1.0, gain=2, success=0.2, n=100),
+            dict(radius=0.5, gain=1, success=1.0, n=100), dict(radius=0.5, gain=2, success=1.0, n=100)]
     assert V.semiglobal_verdict(pd.DataFrame(rows)).verdict == V.FAILS
     rows = [dict(radius=1.0, gain=1, success=0.2, n=10), dict(radius=1.0, gain=2, success=0.6, n=10)]
     assert V.semiglobal_verdict(pd.DataFrame(rows)).verdict == V.INCONCLUSIVE
