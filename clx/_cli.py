@@ -24,6 +24,7 @@ from ._registry import CONTROLLERS, DEFAULT_TRAJECTORY, TRAJECTORIES, make_syste
 from ._report import report_command
 from ._simulate import STATUS_NAMES, simulate
 from ._stack import Stack
+from ._stats import chernoff_sample_size
 
 _SET_HELP = "override a config key, e.g. --set controller.gains.kp=30 (value read as YAML); repeatable"
 
@@ -43,10 +44,20 @@ def main():
     """clx: adaptive controllers of Euler-Lagrange systems, simulated by the thousands."""
 
 
+def sample_size_text(accuracy: float, confidence: float) -> str:
+    """What ``n_samples: {accuracy, confidence}`` resolves to, as a sentence."""
+    n = chernoff_sample_size(accuracy, confidence)
+    return (f"accuracy {accuracy:g} at confidence {confidence:g} needs n_samples = {n} per grid point "
+            "(Chernoff-Hoeffding: ceil(ln(2/delta) / (2 accuracy^2)), delta = 1 - confidence)")
+
+
 @main.command()
 @click.argument("config", type=click.Path(dir_okay=False))
 @click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE", help=_SET_HELP)
-def validate(config, overrides):
+@click.option("--accuracy", type=float, default=None,
+              help="also print the n_samples this accuracy of the success fraction needs (with --confidence)")
+@click.option("--confidence", type=float, default=None, help="confidence of --accuracy (e.g. 0.999)")
+def validate(config, overrides, accuracy, confidence):
     """Check CONFIG (and overrides) without running anything."""
     _prepare_jax()
     try:
@@ -56,6 +67,15 @@ def validate(config, overrides):
     grid = f" ({cfg.n_grid} grid points x {cfg.n_samples})" if cfg.n_grid > 1 else ""
     click.echo(f"ok: {cfg.name}: {cfg.n_total} samples{grid}, {cfg.n_chunks} chunks of {cfg.resolved_chunk_size}, "
                f"controller {cfg.controller.name}, t1 = {cfg.t1} s")
+    if cfg.n_samples_request is not None:
+        click.echo("n_samples: " + sample_size_text(cfg.n_samples_request.accuracy, cfg.n_samples_request.confidence))
+    if (accuracy is None) != (confidence is None):
+        _fail("--accuracy and --confidence go together")
+    if accuracy is not None:
+        try:
+            click.echo("requested: " + sample_size_text(accuracy, confidence))
+        except ValueError as err:
+            _fail(f"--accuracy/--confidence: {err}")
 
 
 def summary_rows(table) -> list[list]:
@@ -71,13 +91,27 @@ def summary_rows(table) -> list[list]:
     return rows
 
 
+def _ci_text(ci) -> str:
+    return f"[{ci[0]:.3f}, {ci[1]:.3f}]" if ci else "-"
+
+
+def fraction_rows(manifest: dict) -> list[list]:
+    """Counts by status and the success count, each with its fraction and exact 95 % interval
+    (read from the manifest; a manifest from before the intervals were recorded shows "-")."""
+    counts = manifest["counts_by_status"]
+    n = sum(counts.values())
+    cis = manifest.get("counts_ci95", {})
+    rows = [[k, v, f"{v / n:.3f}" if n else "-", _ci_text(cis.get(k))] for k, v in counts.items()]
+    k = manifest.get("success_count", round(manifest["success_fraction"] * n))
+    rows.append(["success", k, f"{manifest['success_fraction']:.3f}", _ci_text(manifest.get("success_ci95"))])
+    return rows
+
+
 def print_summary(out: pathlib.Path) -> None:
     table = read_summary(out)
     manifest = json.loads((out / "manifest.json").read_text())
-    counts = manifest["counts_by_status"]
     click.echo("")
-    click.echo(tabulate([[k, v] for k, v in counts.items()] + [["success", f"{manifest['success_fraction']:.3f}"]],
-                        headers=["status", "samples"]))
+    click.echo(tabulate(fraction_rows(manifest), headers=["status", "samples", "fraction", "95% CI"]))
     click.echo("")
     click.echo(tabulate(summary_rows(table), headers=["column", "median", "95%", "finite"]))
     rate = manifest.get("samples_per_s")

@@ -19,6 +19,7 @@ import numpy as np
 from .._conditions import run_facts
 from .._registry import CONTROLLERS
 from .._simulate import STATUS_NAMES
+from .._stats import DEFAULT_CONFIDENCE, binomial_ci
 from .store import now, read_sessions, read_summary, summary_columns
 
 
@@ -71,6 +72,22 @@ def grid_point_facts(plan) -> list[dict]:
     return facts
 
 
+def ci95(k: int, n: int) -> list[float]:
+    """The exact two-sided 95 % Clopper-Pearson interval of ``k / n`` (``clx.stats.binomial_ci``)."""
+    lo, hi = binomial_ci(k, n, DEFAULT_CONFIDENCE)
+    return [float(lo), float(hi)]
+
+
+def fraction_fields(table) -> dict:
+    """The manifest's fractions with their 95 % intervals: ``success_fraction``/``success_ci95``
+    (the config's success rule) and ``counts_ci95`` (per status: the interval of its fraction)."""
+    n = len(table)
+    counts = {name: int((table["status"] == name).sum()) for name in STATUS_NAMES}
+    k = int(table["success"].sum())
+    return dict(counts_by_status=counts, counts_ci95={name: ci95(c, n) for name, c in counts.items()},
+                success_count=k, success_fraction=k / n if n else float("nan"), success_ci95=ci95(k, n))
+
+
 def build_manifest(plan, table, chunk_stats: list, session: dict | None) -> dict:
     cfg = plan.config
     sessions = read_sessions(plan.out)
@@ -85,8 +102,7 @@ def build_manifest(plan, table, chunk_stats: list, session: dict | None) -> dict
         n_grid=cfg.n_grid,
         chunk_size=plan.chunk_size,
         n_chunks=plan.n_chunks,
-        counts_by_status={name: int((table["status"] == name).sum()) for name in STATUS_NAMES},
-        success_fraction=float(table["success"].mean()),
+        **fraction_fields(table),
         controller=dict(name=cfg.controller.name, cls=f"{cls.__module__}.{cls.__qualname__}",
                         builtin=CONTROLLERS.get(cfg.controller.name) is cls and cls.__module__.startswith("clx.")),
         facts=grid_point_facts(plan),

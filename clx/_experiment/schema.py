@@ -8,7 +8,11 @@ Schema (defaults in brackets)::
     name: str                                  required; names the default output folder
     description: str                           [""]
     seed: int >= 0                             [0]
-    n_samples: int > 0                         required; samples PER GRID POINT
+    n_samples: int > 0                         required; samples PER GRID POINT, or
+               {accuracy: eps, confidence: 1 - delta}  the Chernoff/Hoeffding count
+                                               ceil(ln(2/delta) / (2 eps^2)) (clx.stats.chernoff_sample_size);
+                                               the resolved config records the count as n_samples
+                                               and the request as n_samples_request
     chunk_size: int > 0                        [min(1024, total samples)]
     t1: float > 0                              required (seconds)
     system:     {name: str, module: file.py, <overrides of the system, e.g. theta: [...]>}
@@ -42,10 +46,11 @@ from typing import Annotated, Any
 
 import numpy as np
 import yaml
-from pydantic import BaseModel, BeforeValidator, ConfigDict, Field
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, model_validator
 
 from .._registry import CONTROLLERS, DEFAULT_TRAJECTORY, TRAJECTORIES, make_system
 from .._stack import Refresh, Stack
+from .._stats import chernoff_sample_size
 from .sampled import Sampled, SampledGain, SampledInput, SampledParam, as_array, as_number, parse_sampled, plain_data
 
 
@@ -162,11 +167,48 @@ class SuccessConfig(_Strict):
     theta_tilde_final: float | None = Field(None, gt=0)
 
 
+class SampleSizeRequest(_Strict):
+    """``n_samples: {accuracy, confidence}``: enough runs that the empirical success fraction is
+    within ``accuracy`` of the true probability with probability ``>= confidence``."""
+
+    accuracy: float = Field(gt=0, lt=1)
+    confidence: float = Field(gt=0, lt=1)
+
+    @property
+    def count(self) -> int:
+        return chernoff_sample_size(self.accuracy, self.confidence)
+
+
+_REQUEST_FORM = "a whole number > 0, or {accuracy: eps, confidence: 1 - delta} with both strictly between 0 and 1"
+
+
+def _request_problem(raw: dict) -> str | None:
+    if set(raw) != {"accuracy", "confidence"}:
+        return f"got keys {sorted(map(str, raw))}; allowed: {_REQUEST_FORM}"
+    for key in ("accuracy", "confidence"):
+        v = raw[key]
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 < v < 1:
+            return f"{key} must be a number strictly between 0 and 1, got {v!r}; allowed: {_REQUEST_FORM}"
+    return None
+
+
+def _resolve_n_samples(raw):
+    """A sample-size request resolves to its Chernoff/Hoeffding count; anything else is left to
+    the ``int > 0`` check."""
+    if isinstance(raw, dict):
+        problem = _request_problem(raw)
+        if problem:
+            raise ValueError(problem)
+        return chernoff_sample_size(raw["accuracy"], raw["confidence"])
+    return raw
+
+
 class ExperimentConfig(_Strict):
     name: str = Field(min_length=1)
     description: str = ""
     seed: int = Field(0, ge=0)
-    n_samples: int = Field(gt=0)
+    n_samples: Annotated[int, BeforeValidator(_resolve_n_samples)] = Field(gt=0)
+    n_samples_request: SampleSizeRequest | None = None
     chunk_size: int | None = Field(None, gt=0)
     t1: float = Field(gt=0)
     system: SystemConfig
@@ -177,6 +219,24 @@ class ExperimentConfig(_Strict):
     solver: SolverConfig = Field(default_factory=SolverConfig)
     output: OutputConfig = Field(default_factory=OutputConfig)
     success: SuccessConfig = Field(default_factory=SuccessConfig)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _record_request(cls, data):
+        """Keep a valid ``n_samples: {accuracy, confidence}`` as ``n_samples_request``."""
+        if isinstance(data, dict) and isinstance(data.get("n_samples"), dict) and "n_samples_request" not in data:
+            if _request_problem(data["n_samples"]) is None:
+                data = {**data, "n_samples_request": dict(data["n_samples"])}
+        return data
+
+    @model_validator(mode="after")
+    def _request_matches(self):
+        if self.n_samples_request is not None and self.n_samples != self.n_samples_request.count:
+            raise ValueError(
+                f"n_samples_request: accuracy {self.n_samples_request.accuracy:g}, confidence "
+                f"{self.n_samples_request.confidence:g} needs n_samples = {self.n_samples_request.count}, but n_samples "
+                f"is {self.n_samples}; give one of them (drop n_samples_request to run another count)")
+        return self
 
     # ---- derived -------------------------------------------------------------------------
 
@@ -241,6 +301,8 @@ class ExperimentConfig(_Strict):
         d["trajectory"] = {"name": name, **plain_data(kwargs)}
         d["system"] = {k: v for k, v in d["system"].items() if v is not None}
         d["chunk_size"] = self.resolved_chunk_size
+        if d.get("n_samples_request") is None:
+            d.pop("n_samples_request", None)
         try:
             d["controller"]["gains"] = {**_default_gains(self.controller_class()), **d["controller"]["gains"]}
         except Exception:  # a controller without introspectable defaults: keep what was given
@@ -254,6 +316,7 @@ class ExperimentConfig(_Strict):
         """Hash of everything that determines the results (the resolved config)."""
         d = self.to_dict()
         d.pop("description", None)
+        d.pop("n_samples_request", None)  # the count it resolved to is n_samples
         d["output"].pop("plots", None)
         return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
 
