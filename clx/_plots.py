@@ -3,8 +3,11 @@ left alone).
 
 - A results folder's own plots, ``write_plots(out, table, timeseries, config)``, written into
   ``DIR/plots/`` when the run's chunks are merged.
-- The report's figures (``batch_rates``, ``batch_envelopes``, ``stack_floor``, ``semiglobal_map``),
-  drawn from numbers ``clx._report_analysis`` prepared.
+- The report's figures (``batch_rates``, ``batch_envelopes``, ``stack_floor``, ``semiglobal_map``,
+  ``roa_map``), drawn from numbers ``clx._report_analysis`` prepared.
+- ``roa_map``: the region of attraction, success per cell of ``(|e(0)|, |theta_tilde(0)|)`` with
+  the cells whose 95 % lower bound clears the threshold shaded (``DIR/plots/roa.png`` at merge,
+  per gain in the report's semi-global section).
 
 Nothing here imports the runner: the pooled sweep envelopes read the store's histograms with
 ``clx._experiment.histograms.histogram_quantiles`` (a numpy leaf).
@@ -24,6 +27,9 @@ from ._experiment.histograms import histogram_quantiles
 
 PLOT_FILES = ("rates.png", "envelope_e.png", "envelope_theta_tilde.png", "envelope_y.png", "final_error.png")
 SWEEP_PLOT = "success_map.png"
+ROA_PLOT = "roa.png"
+ROA_AXES = ("e0", "theta_tilde0")
+ROA_MAX_PANELS = 6
 
 
 def _subplots(*args, **kwargs):
@@ -153,6 +159,47 @@ def threshold_success_map(table, config, path, title=""):
     _save(fig, path)
 
 
+def roa_map(panels, path: pathlib.Path, title: str, x_label: str = "|e(0)|",
+            y_label: str = "|theta_tilde(0)|") -> str:
+    """Region of attraction, one panel per ``(label, cells)`` (``cells``: ``clx._verdicts.roa_cells``):
+    every non-empty cell shows ``k/n``; cells whose lower confidence bound clears the threshold
+    are shaded green, the others grey in proportion to their success fraction."""
+    from matplotlib.patches import Patch, Rectangle
+
+    fig, axes = _subplots(1, len(panels), figsize=(4.4 * len(panels), 3.9), squeeze=False)
+    for ax, (label, cells) in zip(axes[0], panels):
+        for c in cells[cells["n"] > 0].itertuples():
+            face = ("tab:green", 0.75) if c.certified else ("0.45", 0.6 * c.fraction + 0.05)
+            ax.add_patch(Rectangle((c.x_lo, c.y_lo), c.x_hi - c.x_lo, c.y_hi - c.y_lo, facecolor=face[0],
+                                   alpha=face[1], edgecolor="k", lw=0.4))
+            ax.text(0.5 * (c.x_lo + c.x_hi), 0.5 * (c.y_lo + c.y_hi), f"{c.k}/{c.n}", ha="center", va="center",
+                    fontsize=6)
+        ax.set_xlim(cells["x_lo"].min(), cells["x_hi"].max())
+        ax.set_ylim(cells["y_lo"].min(), cells["y_hi"].max())
+        ax.set_xlabel(x_label)
+        ax.set_ylabel(y_label)
+        ax.set_title(str(label), fontsize=8)
+    fig.legend(handles=[Patch(color="tab:green", alpha=0.75, label=f"{V.CONFIDENCE:.0%} lower bound >= "
+                                                                         f"{V.HOLD_FRACTION:g}"),
+                               Patch(color="0.45", alpha=0.4, label="not certified (shade: success fraction)")],
+               fontsize=7, loc="lower center", ncol=2, bbox_to_anchor=(0.5, -0.04))
+    fig.suptitle(title, fontsize=9)
+    fig.tight_layout(rect=(0, 0.05, 1, 1))
+    _save(fig, path)
+    return path.name
+
+
+def roa_panels(table, success_column: str = "success", x: str = ROA_AXES[0], y: str = ROA_AXES[1]) -> list:
+    """``roa_map`` panels of a results table: one per grid point (at most ``ROA_MAX_PANELS``, the
+    first ones), or one for a single batch; ``[]`` when the table lacks the two input columns."""
+    if not {x, y, success_column} <= set(table.columns):
+        return []
+    groups = list(table.groupby("grid_point")) if "grid_point" in table.columns else [("all runs", table)]
+    return [(f"grid point {g}" if "grid_point" in table.columns else g,
+             V.roa_cells(t[x].to_numpy(float), t[y].to_numpy(float), t[success_column].to_numpy(bool)))
+            for g, t in groups[:ROA_MAX_PANELS]]
+
+
 def write_plots(out, table, timeseries, config) -> list[pathlib.Path]:
     """Write every plot of a results folder; returns their paths."""
     plots = pathlib.Path(out) / "plots"
@@ -167,6 +214,10 @@ def write_plots(out, table, timeseries, config) -> list[pathlib.Path]:
     if config.n_grid > 1:
         threshold_success_map(table, config, plots / SWEEP_PLOT, title)
         written.append(plots / SWEEP_PLOT)
+    panels = roa_panels(table)
+    if panels:
+        roa_map(panels, plots / ROA_PLOT, f"{title}: config success rule per cell")
+        written.append(plots / ROA_PLOT)
     return written
 
 

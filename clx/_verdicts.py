@@ -53,7 +53,7 @@ import math
 import numpy as np
 import pandas as pd
 
-from ._stats import binomial_ci, certified_radius, fraction_ci
+from ._stats import binomial_ci, certified_radius, fraction_ci, roa_grid
 
 HOLD_FRACTION = 0.95
 FAIL_FRACTION = 0.05
@@ -362,6 +362,12 @@ def radius_certificates(runs: pd.DataFrame, edges) -> dict:
     return {g: certified_radius(r["e0"].to_numpy(float), r["success"].to_numpy(bool), edges,
                                 threshold=HOLD_FRACTION, confidence=CONFIDENCE, rule=RADIUS_RULE)
             for g, r in runs.groupby("gain")}
+
+
+def roa_cells(x, y, success, bins=6) -> pd.DataFrame:
+    """Region-of-attraction cells of two per-run inputs (``clx.stats.roa_grid``): a cell is
+    certified when its success fraction clears ``HOLD_FRACTION`` at ``CONFIDENCE``."""
+    return roa_grid(x, y, success, bins, bins, threshold=HOLD_FRACTION, confidence=CONFIDENCE)
 
 
 def _cell(t: pd.DataFrame, r, g) -> dict:

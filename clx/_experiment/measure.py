@@ -28,6 +28,7 @@ from .sampling import Plan
 
 METRIC_COLUMNS = ("e_final", "theta_tilde_final", "rate_e", "rate_theta", "rate_y", "certified_rate")
 FLOAT_COLUMNS = METRIC_COLUMNS + ("kappa", "lambda_min_stack", "stack_floor", "y0_norm", "e_max", "t_end")
+INITIAL_COLUMNS = ("e0", "theta_tilde0")  # |e(0)|, |theta_tilde(0)|: the region-of-attraction axes
 _COMPILED: dict = {}  # Plan.cache_key() -> CompiledBatch, a few per process
 
 
@@ -67,6 +68,8 @@ def measure_sample(plan: Plan, inputs: dict) -> dict:
         stack_floor=stack_floor(sol.stack_Y, sol.stack_U, sol.stack_recorded, system.theta),
         kappa=kappa,
         y0_norm=sol.y_norm[0],
+        e0=e_norm[0],
+        theta_tilde0=th_norm[0],
         e_max=jnp.nanmax(e_norm),
         **metrics,
         bins=log10_bins(series, lo, hi, cfg.output.hist_bins),
@@ -143,7 +146,7 @@ def measure_chunk(plan: Plan, c: int, fn) -> ChunkResult:
     cols["status"] = np.asarray(STATUS_NAMES, dtype=object)[status]
     cols["success"] = np.asarray(out["success"])[v].astype(bool)
     cols["assumption1"] = np.asarray(out["assumption1"])[v].astype(bool)
-    for name in FLOAT_COLUMNS:
+    for name in FLOAT_COLUMNS + INITIAL_COLUMNS:
         cols[name] = np.asarray(out[name], np.float64)[v]
     cols["num_steps"] = np.asarray(out["num_steps"], np.int64)[v]
     cols.update({k: val[v] for k, val in plan.input_columns(inputs).items()})
