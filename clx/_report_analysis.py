@@ -14,10 +14,13 @@ import pandas as pd
 
 from . import _verdicts as V
 from ._report_inputs import Folder, indexed_columns
+from ._stats import quantile_intervals
 
 RADIUS_EDGES = (0.0, 0.25, 0.5, 1.0, 1.5, 2.0, 2.5, 3.0, np.inf)
 MIN_BIN = 5  # radius bins with fewer runs are left out of tables
 PAPER_LAWS = ("fsfb", "ofb_gradient", "ofb_composite")
+RATE_COLUMNS = ("rate_e", "rate_theta", "rate_y", "certified_rate")
+RATE_QUANTILES = (0.05, 0.5, 0.95)
 
 
 def percentile(series, p) -> float:
@@ -38,16 +41,26 @@ def radius_bins(e0) -> pd.Series:
     return pd.Series(edges[1:][idx], index=getattr(e0, "index", None))
 
 
+def fraction_intervals(df: pd.DataFrame) -> dict[str, dict]:
+    """The batch's fractions, each ``clx._verdicts.interval`` (``{k, n, fraction, ci_lo, ci_hi}``)."""
+    st = df.get("stalled")
+    ok = df["status"] == "ok"
+    masks = dict(ok=ok, diverged=df["status"] == "diverged", max_steps=df["status"] == "max_steps",
+                 converged=V.converged_mask(df), floor=V.floor_mask(df, st if st is not None else None),
+                 certified=ok & (df["certified_rate"] > 0))
+    return {key: V.interval(mask) for key, mask in masks.items()}
+
+
 def batch_stats(df: pd.DataFrame) -> dict:
+    """Medians and fractions of a batch; ``ci``: the fractions' 95 % intervals (``fraction_intervals``)."""
     n = len(df)
     ok = ok_rows(df)
     st = df.get("stalled")
-    floor = V.floor_mask(df, st if st is not None else None)
+    cis = fraction_intervals(df)
     return dict(
         n=n,
-        ok=(df["status"] == "ok").mean() if n else math.nan,
-        diverged=(df["status"] == "diverged").mean() if n else math.nan,
-        max_steps=(df["status"] == "max_steps").mean() if n else math.nan,
+        ci=cis,
+        **{key: ci["fraction"] for key, ci in cis.items()},
         rate_e=percentile(ok["rate_e"], 50),
         rate_theta=percentile(ok["rate_theta"], 50),
         rate_y=percentile(ok["rate_y"], 50),
@@ -56,14 +69,18 @@ def batch_stats(df: pd.DataFrame) -> dict:
         theta_rel_p5=percentile(ok["theta_rel"], 5),
         theta_rel_p95=percentile(ok["theta_rel"], 95),
         floor_pred=percentile(ok["floor_pred_rel"], 50) if "floor_pred_rel" in df else math.nan,
-        converged=V.converged_mask(df).mean() if n else math.nan,
-        floor=floor.mean() if n else math.nan,
-        certified=((df["status"] == "ok") & (df["certified_rate"] > 0)).mean() if n else math.nan,
         c50=percentile(ok["certified_rate"], 50),
         kappa=percentile(df["kappa"], 50),
         lambda_min=percentile(df["lambda_min_stack"], 50),
         stalled=float(np.nanmean(st)) if st is not None and np.isfinite(st).any() else math.nan,
     )
+
+
+def rate_quantiles(df: pd.DataFrame, columns=RATE_COLUMNS) -> dict[str, pd.DataFrame]:
+    """Per rate column of the ok runs: the 5 %, 50 %, 95 % quantiles with their distribution-free
+    order-statistic intervals at ``clx._verdicts.CONFIDENCE`` (``clx.stats.quantile_intervals``)."""
+    ok = ok_rows(df)
+    return {c: quantile_intervals(ok[c].to_numpy(float), RATE_QUANTILES, V.CONFIDENCE) for c in columns if c in ok}
 
 
 # ---- theorems -----------------------------------------------------------------------------------
@@ -205,12 +222,28 @@ def semiglobal_table(f: Folder) -> tuple[str | None, pd.DataFrame]:
     gcol = gcols[0] if gcols else None
     df = f.df.assign(radius=radius_bins(f.df["e0"]).to_numpy(), succ=V.semiglobal_success_mask(f.df).to_numpy())
     df["gain"] = df[gcol] if gcol else 0.0
-    t = df.groupby(["radius", "gain"]).agg(success=("succ", "mean"), n=("succ", "size"),
+    t = df.groupby(["radius", "gain"]).agg(success=("succ", "mean"), n=("succ", "size"), k=("succ", "sum"),
                                            rate_e=("rate_e", "median"),
                                            e_final=("e_final", "median"),
                                            theta_rel=("theta_rel", "median"),
                                            diverged=("status", lambda s: (s == "diverged").mean())).reset_index()
     return gcol, t[t["n"] >= MIN_BIN]
+
+
+def semiglobal_runs(f: Folder) -> pd.DataFrame:
+    """Per run: ``e0``, the swept ``gain`` and the semi-global ``success`` (the input of the
+    certified radius and the region-of-attraction map)."""
+    gcols = f.grid_columns()
+    return pd.DataFrame(dict(e0=f.df["e0"].to_numpy(float), theta_tilde0=f.df["theta_tilde0"].to_numpy(float),
+                             gain=(f.df[gcols[0]] if gcols else pd.Series(0.0, index=f.df.index)).to_numpy(float),
+                             success=V.semiglobal_success_mask(f.df).to_numpy(bool)))
+
+
+def radius_edges(e0) -> np.ndarray:
+    """``RADIUS_EDGES`` cut at the largest tested ``|e(0)|`` (finite shells for the certified radius)."""
+    top = float(np.nanmax(e0))
+    edges = [e for e in RADIUS_EDGES if e < top] + [top]
+    return np.asarray(edges if len(edges) >= 2 else [0.0, top if top > 0 else 1.0], float)
 
 
 # ---- baselines ----------------------------------------------------------------------------------

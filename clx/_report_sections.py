@@ -16,11 +16,25 @@ from ._report_analysis import (
     batch_stats,
     ok_rows,
     percentile,
+    radius_edges,
+    rate_quantiles,
     same_batch,
+    semiglobal_runs,
     semiglobal_table,
     theorem_batch,
 )
-from ._report_text import CLAIMS, SEMIGLOBAL_PAPER, Writer, conditions_text, fmt, md_table, pct
+from ._report_text import (
+    CLAIMS,
+    SEMIGLOBAL_PAPER,
+    Writer,
+    conditions_text,
+    fmt,
+    md_table,
+    pct,
+    pct_ci,
+    pct_interval,
+    quantile_cell,
+)
 
 
 def header(rep: Writer):
@@ -30,7 +44,9 @@ def header(rep: Writer):
           "was written before any of these runs; the thresholds are "
           f"`HOLD_FRACTION = {V.HOLD_FRACTION}`, `FAIL_FRACTION = {V.FAIL_FRACTION}`, `ZERO_TOL = {V.ZERO_TOL}`, "
           f"`FLOOR_TOL = {V.FLOOR_TOL}`, `STALL_RATIO = {V.STALL_RATIO}`, "
-          f"`ASYMPTOTIC_REDUCTION = {V.ASYMPTOTIC_REDUCTION}`.", "")
+          f"`ASYMPTOTIC_REDUCTION = {V.ASYMPTOTIC_REDUCTION}`. Every fraction is shown as `x % [lo, hi]`, its "
+          f"exact two-sided {V.CONFIDENCE:.0%} Clopper-Pearson interval (`clx.stats.binomial_ci`), and every "
+          "verdict rests on those bounds: a verdict is only as strong as the number of runs allows.", "")
     rows = []
     for f in rep.folders:
         m = f.manifest
@@ -67,15 +83,16 @@ def theorem(rep: Writer, key: str):
     rows = []
     for b in batches:
         s, v = b.stats, b.verdict
-        rows.append([b.folder.label, s["n"], pct(s["ok"]), pct(s["diverged"]), pct(s["max_steps"]), fmt(s["rate_e"]),
-                     fmt(s["rate_theta"]), fmt(s["rate_y"]), fmt(s["c50"]), pct(s["certified"]), fmt(s["kappa"]),
-                     fmt(s["theta_rel"]), fmt(s["theta_rel_p95"]), fmt(s["floor_pred"]), pct(s["converged"]),
-                     pct(s["floor"]), pct(v.numbers.get("meets")), v.verdict])
+        rows.append([b.folder.label, s["n"], pct_ci(s, "ok"), pct_ci(s, "diverged"), pct_ci(s, "max_steps"), fmt(s["rate_e"]),
+                     fmt(s["rate_theta"]), fmt(s["rate_y"]), fmt(s["c50"]), pct_ci(s, "certified"), fmt(s["kappa"]),
+                     fmt(s["theta_rel"]), fmt(s["theta_rel_p95"]), fmt(s["floor_pred"]), pct_ci(s, "converged"),
+                     pct_ci(s, "floor"), pct_ci(v.numbers, "meets"), v.verdict])
     rep.w("**Evidence.** Gain conditions:", "", *cond_lines, "")
     rep.w(md_table(["batch", "runs", "ok", "diverged", "max_steps", "median rate_e", "median rate_theta",
                     "median rate_y", "median certified c", "certified (c>0)", "median kappa",
                     "median theta_tilde(t1)/theta", "95 %", "predicted floor/theta (median)", "converged",
                     "on a floor", "meet all", "batch verdict"], rows), "")
+    rate_quantile_table(rep, [b.folder for b in batches])
     rep.w("`predicted floor` is `|theta - A^-1 b|` from the recorded stack (`A = sum Y_i^T Y_i`, "
           "`b = sum Y_i^T U_i`): the estimate the CL term alone drives to once the gradient term has died out.", "")
     rep.fig(_rates_figure(rep, folders, f"rates_{key}.png", spec["title"]), f"rate distributions, {key}")
@@ -86,8 +103,29 @@ def theorem(rep: Writer, key: str):
     rep.verdict(spec["title"], V.combine(key, [b.verdict for b in batches]))
 
 
+def rate_quantile_table(rep: Writer, folders):
+    """5 %, median and 95 % of each rate over the ok runs, with order-statistic intervals."""
+    rows = []
+    for f in folders:
+        for col, q in rate_quantiles(f.df).items():
+            rows.append([f.label, col, int(q["n"].iloc[0])] + [quantile_cell(r) for _, r in q.iterrows()])
+    rep.w(f"Rate quantiles over the ok runs, each with its distribution-free {V.CONFIDENCE:.0%} order-statistic "
+          "interval `[x_(l), x_(u)]` (`clx.stats.quantile_intervals`; none below 6 runs for the median, 72 for "
+          "the 5 % and 95 % quantiles):", "",
+          md_table(["batch", "rate (1/s)", "ok runs", "5 %", "median", "95 %"], rows), "")
+
+
 def _radius_rows(piv, cell) -> list[list]:
     return [[f"<= {r:g}"] + [cell(piv.loc[r, g]) for g in piv.columns] for r in piv.index]
+
+
+def _roa_figure(rep: Writer, f, gcol, law) -> str:
+    """The region of attraction per gain: semi-global success on (``|e(0)|``, ``|theta_tilde(0)|``)."""
+    runs = semiglobal_runs(f)
+    panels = [(f"{gcol} = {fmt(g)}" if gcol else f.label,
+               V.roa_cells(r["e0"].to_numpy(float), r["theta_tilde0"].to_numpy(float), r["success"].to_numpy(bool)))
+              for g, r in list(runs.groupby("gain"))[:P.ROA_MAX_PANELS]]
+    return P.roa_map(panels, rep.figdir / f"roa_{law}_{f.path.name}.png", f"{f.label}: semi-global success per cell")
 
 
 def semiglobal(rep: Writer):
@@ -109,9 +147,12 @@ def semiglobal(rep: Writer):
                 rep.w(f"`{f.label}`: fewer than {MIN_BIN} runs in every (radius bin, gain) cell: nothing to read.", "")
                 continue
             piv = t.pivot(index="radius", columns="gain", values="success")
+            cells = V.semiglobal_cells(t)
+            cells["cell"] = [pct_interval(r.success, r.ci_lo, r.ci_hi) for r in cells.itertuples()]
+            piv_ci = cells.pivot(index="radius", columns="gain", values="cell")
             heads = ["|e(0)|"] + [fmt(g) for g in piv.columns]
-            rep.w(f"Success fraction, `{f.label}` ({f.controller}; rows: `|e(0)|` bin in rad, columns: "
-                  f"`{gcol}`):", "", md_table(heads, _radius_rows(piv, pct)), "")
+            rep.w(f"Success fraction with its {V.CONFIDENCE:.0%} interval, `{f.label}` ({f.controller}; rows: `|e(0)|` "
+                  f"bin in rad, columns: `{gcol}`):", "", md_table(heads, _radius_rows(piv_ci, str)), "")
             piv_r = t.pivot(index="radius", columns="gain", values="rate_e")
             rep.w("Median fitted rate of `|e|` (1/s):", "", md_table(heads, _radius_rows(piv_r, fmt)), "")
             piv_e = t.pivot(index="radius", columns="gain", values="e_final")
@@ -132,8 +173,10 @@ def semiglobal(rep: Writer):
                                     [f"<= {r:g}" for r in piv.index], gcol,
                                     rep.figdir / f"semiglobal_{law}_{f.path.name}.png", f"{f.label}")
             rep.fig(name, f"success map {law}")
+            rep.fig(_roa_figure(rep, f, gcol, law), f"region of attraction {law}")
         table = pd.concat([t for _, _, t in tables], ignore_index=True)
-        v = V.semiglobal_verdict(table, claim=f"semiglobal-{law}")
+        runs = pd.concat([semiglobal_runs(f) for f in fs], ignore_index=True)
+        v = V.semiglobal_verdict(table, claim=f"semiglobal-{law}", runs=runs, edges=radius_edges(runs["e0"]))
         e0max = max(float(np.nanmax(f.df["e0"])) for f in fs)
         v.reason += f"; tested |e(0)| <= {e0max:.2f} rad, {sum(len(f.df) for f in fs)} runs"
         rep.verdict(title, v)
@@ -151,9 +194,9 @@ def baselines(rep: Writer):
     for f in group:
         s = batch_stats(f.df)
         stack = "refreshed" if f.refreshed else ("none (k_theta = 0)" if f.controller == "no_cl" else "fixed")
-        rows.append([f.label, f.controller, stack, s["n"], pct(s["ok"]), pct(s["diverged"]), fmt(s["e_final"]),
+        rows.append([f.label, f.controller, stack, s["n"], pct_ci(s, "ok"), pct_ci(s, "diverged"), fmt(s["e_final"]),
                      fmt(s["rate_e"]), fmt(s["rate_theta"]), fmt(s["theta_rel"]), fmt(s["theta_rel_p95"]),
-                     pct(s["converged"]), pct(s["floor"]), pct(s["certified"]), fmt(s["c50"])])
+                     pct_ci(s, "converged"), pct_ci(s, "floor"), pct_ci(s, "certified"), fmt(s["c50"])])
     rep.w(f"Same random batch of initial conditions and plants in every row: **{same_batch(group)}**.", "",
           md_table(["batch", "controller", "stack", "runs", "ok", "diverged", "median |e(t1)|", "median rate_e",
                     "median rate_theta", "median theta_tilde(t1)/theta", "95 %", "converged", "on a floor",
@@ -176,9 +219,9 @@ def bound_check(rep: Writer):
             continue
         ok = ok_rows(f.df)
         s = batch_stats(f.df)
-        rows.append([f.label, f.controller, s["n"], fmt(s["kappa"]), pct(s["certified"]),
-                     fmt(percentile(ok["certified_rate"], 5)), fmt(percentile(ok["certified_rate"], 50)),
-                     fmt(percentile(ok["certified_rate"], 95)), fmt(percentile(ok["rate_y"], 50))])
+        q = rate_quantiles(f.df, ("certified_rate",))["certified_rate"]
+        rows.append([f.label, f.controller, s["n"], fmt(s["kappa"]), pct_ci(s, "certified")]
+                    + [quantile_cell(r) for _, r in q.iterrows()] + [fmt(percentile(ok["rate_y"], 50))])
     rep.w(md_table(["batch", "controller", "runs", "median kappa", "bound holds (c > 0)", "c: 5 %", "median",
                     "95 %", "median fitted rate of |y|"], rows), "")
 

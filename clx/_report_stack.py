@@ -22,7 +22,7 @@ from ._report_analysis import (
     reference_k_theta_rows,
     stack_groups,
 )
-from ._report_text import STACK_PAPER, Writer, fmt, md_table, pct
+from ._report_text import STACK_PAPER, Writer, fmt, md_table, pct, pct_ci
 
 TITLE = "History stack: lambda_min > 0 by choice of instants removes the need for initial excitation"
 
@@ -35,9 +35,9 @@ def stack(rep: Writer):
     for f in placement:
         s = batch_stats(f.df)
         t = f.stack_times
-        rows.append([f.label, f"{t[0]:g} to {t[-1]:g} s ({len(t)})", fmt(s["lambda_min"]), s["n"], pct(s["ok"]),
+        rows.append([f.label, f"{t[0]:g} to {t[-1]:g} s ({len(t)})", fmt(s["lambda_min"]), s["n"], pct_ci(s, "ok"),
                      fmt(s["theta_rel"]), fmt(s["theta_rel_p5"]), fmt(s["theta_rel_p95"]), fmt(s["floor_pred"]),
-                     pct(s["stalled"]), pct(s["converged"]), pct(s["floor"])])
+                     pct(s["stalled"]), pct_ci(s, "converged"), pct_ci(s, "floor")])
     if rows:
         rep.w("**Evidence: stack placement** (Theorem-1 law, same batch of initial conditions and plants):", "",
               md_table(["placement", "instants", "lambda_min", "runs", "ok", "median theta_tilde(t1)/theta", "5 %",
@@ -58,14 +58,14 @@ def floor_answer(rep: Writer, folders, placement=()):
     answer = []
     if placement:
         answer.append("with a fixed desired-state stack, median `|theta_tilde(t1)|/|theta|` by placement: " + ", ".join(
-            f"{f.label} {fmt(batch_stats(f.df)['theta_rel'])} (on a floor: {pct(batch_stats(f.df)['floor'])})"
+            f"{f.label} {fmt(batch_stats(f.df)['theta_rel'])} (on a floor: {pct_ci(batch_stats(f.df), 'floor')})"
             for f in placement))
     for f in [f for f in folders if f.meta.get("variable") == "k_theta"]:
         col = k_theta_column(f)
         if col is None:
             continue
-        rows = [[fmt(val), s["n"], pct(s["ok"]), fmt(s["theta_rel"]), fmt(s["theta_rel_p95"]), fmt(s["floor_pred"]),
-                 pct(s["stalled"]), pct(s["converged"]), pct(s["floor"])] for val, s in by_grid_value(f.df, col)]
+        rows = [[fmt(val), s["n"], pct_ci(s, "ok"), fmt(s["theta_rel"]), fmt(s["theta_rel_p95"]), fmt(s["floor_pred"]),
+                 pct(s["stalled"]), pct_ci(s, "converged"), pct_ci(s, "floor")] for val, s in by_grid_value(f.df, col)]
         answer.append(f"against k_theta ({f.label}): " + ", ".join(f"{r[0]}: {r[3]}" for r in rows))
         rep.w(f"**Floor against k_theta** (`{f.label}`, {f.controller}):", "",
               md_table(["k_theta", "runs", "ok", "median theta_tilde(t1)/theta", "95 %", "predicted floor/theta",
@@ -84,7 +84,7 @@ def floor_answer(rep: Writer, folders, placement=()):
         for r in floor_by_theta_hat0(f):
             s = r["stats"]
             rows.append([r["grid_point"], s["n"], fmt(r["initial"]), fmt(s["theta_rel"]), fmt(s["theta_rel_p95"]),
-                         fmt(s["floor_pred"]), pct(s["converged"]), pct(s["floor"])])
+                         fmt(s["floor_pred"]), pct_ci(s, "converged"), pct_ci(s, "floor")])
         answer.append(f"against the initial parameter error ({f.label}): " + ", ".join(
             f"|theta_tilde(0)|/|theta| {r[2]}: {r[3]}" for r in rows))
         rep.w(f"**Floor against the initial parameter error** (`{f.label}`, {f.controller}; grid points of "
@@ -99,12 +99,12 @@ def floor_answer(rep: Writer, folders, placement=()):
             continue
         for val, s in by_grid_value(f.df, col):
             rows.append([f.label, f"{col} = {fmt(val)}", s["n"], fmt(s["theta_rel"]), fmt(s["theta_rel_p95"]),
-                         pct(s["converged"]), pct(s["floor"])])
+                         pct_ci(s, "converged"), pct_ci(s, "floor")])
     for f in rep.by("rates", "thm1"):
         s = batch_stats(f.df)
         kn = f"k_n1 = {fmt(f.gain('kn1') or 0.0)}, k_n2 = {fmt(f.gain('kn2') or 0.0)}"
-        rows.append([f.label, kn, s["n"], fmt(s["theta_rel"]), fmt(s["theta_rel_p95"]), pct(s["converged"]),
-                     pct(s["floor"])])
+        rows.append([f.label, kn, s["n"], fmt(s["theta_rel"]), fmt(s["theta_rel_p95"]), pct_ci(s, "converged"),
+                     pct_ci(s, "floor")])
     if rows:
         rep.w("**Floor against the damping / feedback gains** (semi-global sweeps over all their `|e(0)|`, and "
               "Theorem 1 with and without the damping of (kn01)/(kn02)):", "",
@@ -118,7 +118,7 @@ def floor_answer(rep: Writer, folders, placement=()):
             s = batch_stats(f.df)
             kind = "refreshed, period " + fmt(f.refresh_period) + " s" if f.refreshed else "fixed"
             rows.append([f.label, kind, s["n"], fmt(s["theta_rel"]), fmt(s["theta_rel_p95"]), fmt(s["floor_pred"]),
-                         pct(s["stalled"]), pct(s["converged"]), pct(s["floor"])])
+                         pct(s["stalled"]), pct_ci(s, "converged"), pct_ci(s, "floor")])
         answer.append("fixed against refreshed stack: " + ", ".join(f"{r[0]} ({r[1]}): {r[3]}" for r in rows))
         rep.w("**Fixed against refreshed stack** (same batch):", "",
               md_table(["batch", "stack", "runs", "median theta_tilde(t1)/theta", "95 %",

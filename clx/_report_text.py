@@ -77,6 +77,24 @@ def pct(x) -> str:
     return "-" if x is None or not np.isfinite(x) else f"{100 * x:.1f} %"
 
 
+def pct_ci(stats: dict, key: str) -> str:
+    """``stats[key]`` as ``"95.0 % [90.1, 98.0]"`` with its 95 % interval (``stats["ci"][key]``)."""
+    ci = (stats.get("ci") or {}).get(key)
+    if not ci or not ci["n"]:
+        return pct(stats.get(key))
+    return pct_interval(ci["fraction"], ci["ci_lo"], ci["ci_hi"])
+
+
+def pct_interval(fraction, lo, hi) -> str:
+    return f"{100 * fraction:.1f} % [{100 * lo:.1f}, {100 * hi:.1f}]"
+
+
+def quantile_cell(row) -> str:
+    """A quantile with its order-statistic interval, ``"0.31 [0.28, 0.35]"`` (``-`` when too few runs)."""
+    est = fmt(row["estimate"])
+    return est if not np.isfinite(row["ci_lo"]) else f"{est} [{fmt(row['ci_lo'])}, {fmt(row['ci_hi'])}]"
+
+
 def _cell(v) -> str:
     return str(v).replace("|", "\\|").replace("\n", " ")
 
