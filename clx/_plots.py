@@ -179,7 +179,7 @@ def roa_map(panels, path: pathlib.Path, title: str, x_label: str = "|e(0)|",
         ax.set_xlabel(x_label)
         ax.set_ylabel(y_label)
         ax.set_title(str(label), fontsize=8)
-    fig.legend(handles=[Patch(color="tab:green", alpha=0.75, label=f"{V.CONFIDENCE:.0%} lower bound >= "
+    fig.legend(handles=[Patch(color="tab:green", alpha=0.75, label=f"{V.CONFIDENCE_TEXT} lower bound >= "
                                                                          f"{V.HOLD_FRACTION:g}"),
                                Patch(color="0.45", alpha=0.4, label="not certified (shade: success fraction)")],
                fontsize=7, loc="lower center", ncol=2, bbox_to_anchor=(0.5, -0.04))

@@ -45,7 +45,7 @@ def header(rep: Writer):
           f"`HOLD_FRACTION = {V.HOLD_FRACTION}`, `FAIL_FRACTION = {V.FAIL_FRACTION}`, `ZERO_TOL = {V.ZERO_TOL}`, "
           f"`FLOOR_TOL = {V.FLOOR_TOL}`, `STALL_RATIO = {V.STALL_RATIO}`, "
           f"`ASYMPTOTIC_REDUCTION = {V.ASYMPTOTIC_REDUCTION}`. Every fraction is shown as `x % [lo, hi]`, its "
-          f"exact two-sided {V.CONFIDENCE:.0%} Clopper-Pearson interval (`clx.stats.binomial_ci`), and every "
+          f"exact two-sided {V.CONFIDENCE_TEXT} Clopper-Pearson interval (`clx.stats.binomial_ci`), and every "
           "verdict rests on those bounds: a verdict is only as strong as the number of runs allows.", "")
     rows = []
     for f in rep.folders:
@@ -109,7 +109,7 @@ def rate_quantile_table(rep: Writer, folders):
     for f in folders:
         for col, q in rate_quantiles(f.df).items():
             rows.append([f.label, col, int(q["n"].iloc[0])] + [quantile_cell(r) for _, r in q.iterrows()])
-    rep.w(f"Rate quantiles over the ok runs, each with its distribution-free {V.CONFIDENCE:.0%} order-statistic "
+    rep.w(f"Rate quantiles over the ok runs, each with its distribution-free {V.CONFIDENCE_TEXT} order-statistic "
           "interval `[x_(l), x_(u)]` (`clx.stats.quantile_intervals`; none below 6 runs for the median, 72 for "
           "the 5 % and 95 % quantiles):", "",
           md_table(["batch", "rate (1/s)", "ok runs", "5 %", "median", "95 %"], rows), "")
@@ -151,7 +151,7 @@ def semiglobal(rep: Writer):
             cells["cell"] = [pct_interval(r.success, r.ci_lo, r.ci_hi) for r in cells.itertuples()]
             piv_ci = cells.pivot(index="radius", columns="gain", values="cell")
             heads = ["|e(0)|"] + [fmt(g) for g in piv.columns]
-            rep.w(f"Success fraction with its {V.CONFIDENCE:.0%} interval, `{f.label}` ({f.controller}; rows: `|e(0)|` "
+            rep.w(f"Success fraction with its {V.CONFIDENCE_TEXT} interval, `{f.label}` ({f.controller}; rows: `|e(0)|` "
                   f"bin in rad, columns: `{gcol}`):", "", md_table(heads, _radius_rows(piv_ci, str)), "")
             piv_r = t.pivot(index="radius", columns="gain", values="rate_e")
             rep.w("Median fitted rate of `|e|` (1/s):", "", md_table(heads, _radius_rows(piv_r, fmt)), "")

@@ -68,7 +68,8 @@ CONFIDENCE = 0.95  # two-sided level of every interval a verdict rests on
 RADIUS_RULE = "bins"  # clx.stats.certified_radius: every |e(0)| shell must clear on its own
 
 HOLDS, FAILS, INCONCLUSIVE = "holds", "fails", "inconclusive"
-CI_TEXT = f"{CONFIDENCE:.0%} CI"
+CONFIDENCE_TEXT = f"{100 * CONFIDENCE:g} %"
+CI_TEXT = f"{CONFIDENCE_TEXT} CI"
 
 
 def interval(mask) -> dict:
@@ -163,7 +164,7 @@ def stalled_from_median(ts, median) -> bool | None:
 
 
 _BOUNDS = (
-    f"Every fraction is read through its exact two-sided {CONFIDENCE:.0%} Clopper-Pearson interval "
+    f"Every fraction is read through its exact two-sided {CONFIDENCE_TEXT} Clopper-Pearson interval "
     f"[lo, hi]: a fraction *clears* x when lo >= x, and is *below* x when hi < x."
 )
 _FLOOR_TEXT = (
@@ -175,7 +176,7 @@ EXPONENTIAL_CRITERION = (
     f"Decided before the runs. {_BOUNDS} Let *meets* = status ok, `rate_e > 0`, `rate_theta > 0`, "
     f"`|theta_tilde(t1)| <= {ZERO_TOL:g} |theta|` and `certified_rate > 0` (the bound with the "
     f"theorem's own kappa holds for some c > 0). **holds** if the fraction of all runs that meet it "
-    f"clears {HOLD_FRACTION:g} (its {CONFIDENCE:.0%} lower bound is >= {HOLD_FRACTION:g}). **fails** if "
+    f"clears {HOLD_FRACTION:g} (its {CONFIDENCE_TEXT} lower bound is >= {HOLD_FRACTION:g}). **fails** if "
     f"the fraction of runs that diverge clears {FAIL_FRACTION:g} in a batch whose gains satisfy the "
     f"theorem's gain conditions (divergence with other gains only makes it inconclusive), or the "
     f"fraction that violate the bound for every c > 0 (`certified_rate <= 0`) clears {FAIL_FRACTION:g}, "
@@ -341,7 +342,7 @@ SEMIGLOBAL_CRITERION = (
     f"working run. **fails** if some bin is hopeless and its largest gain does worse (raising the gain, as "
     f"the remark prescribes, does not recover the run). Otherwise **inconclusive** (a finite grid cannot "
     f"refute the existence of a larger working gain). Reported with it, per gain: the largest `|e(0)|` "
-    f"radius certified at {CONFIDENCE:.0%}, the largest bin edge below which every bin's success fraction "
+    f"radius certified at {CONFIDENCE_TEXT}, the largest bin edge below which every bin's success fraction "
     f"clears {HOLD_FRACTION:g} (`clx.stats.certified_radius`, rule `{RADIUS_RULE}`)."
 )
 
@@ -406,7 +407,7 @@ def semiglobal_verdict(table: pd.DataFrame, claim: str = "semiglobal", runs: pd.
     if runs is not None and edges is not None and len(runs):
         certs = radius_certificates(runs, edges)
         nums["certified_radius"] = {g: c["radius"] for g, c in certs.items()}
-        radius_text = (f"; largest |e(0)| radius certified at {CONFIDENCE:.0%} per gain: "
+        radius_text = (f"; largest |e(0)| radius certified at {CONFIDENCE_TEXT} per gain: "
                        + ", ".join(f"{g:g}: {c['radius']:.3g} rad" for g, c in certs.items()))
 
     def at(rs):
