@@ -28,7 +28,7 @@ from .errors import ConfigError
 
 # Columns the plots and the printed summary read back (the rest stays on disk).
 PLOT_COLUMNS = ("sample", "grid_point", "status", "success", "e_final", "theta_tilde_final", "rate_e", "rate_theta",
-                "rate_y", "certified_rate", "kappa", "lambda_min_stack")
+                "rate_y", "certified_rate", "kappa", "lambda_min_stack", "e0", "theta_tilde0")
 
 
 def now() -> str:
