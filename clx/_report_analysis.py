@@ -226,7 +226,8 @@ def semiglobal_table(f: Folder) -> tuple[str | None, pd.DataFrame]:
                                            rate_e=("rate_e", "median"),
                                            e_final=("e_final", "median"),
                                            theta_rel=("theta_rel", "median"),
-                                           diverged=("status", lambda s: (s == "diverged").mean())).reset_index()
+                                           diverged=("status", lambda s: (s == "diverged").mean()),
+                                           n_diverged=("status", lambda s: int((s == "diverged").sum()))).reset_index()
     return gcol, t[t["n"] >= MIN_BIN]
 
 

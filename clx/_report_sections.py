@@ -35,6 +35,7 @@ from ._report_text import (
     pct_interval,
     quantile_cell,
 )
+from ._stats import binomial_ci
 
 
 def header(rep: Writer):
@@ -160,7 +161,11 @@ def semiglobal(rep: Writer):
                   "tracking error (e.g. left by a parameter-error floor) fails small-`|e(0)|` bins first:", "",
                   md_table(heads, _radius_rows(piv_e, fmt)), "")
             piv_d = t.pivot(index="radius", columns="gain", values="diverged")
-            rep.w("Diverged fraction:", "", md_table(heads, _radius_rows(piv_d, pct)), "")
+            lo, hi = binomial_ci(t["n_diverged"].to_numpy(int), t["n"].to_numpy(int), V.CONFIDENCE)
+            div_cells = t.assign(cell=[pct_interval(f, a, b) for f, a, b in zip(t["diverged"], lo, hi)])
+            rep.w(f"Diverged fraction with its {V.CONFIDENCE_TEXT} interval:", "",
+                  md_table(heads, _radius_rows(div_cells.pivot(index="radius", columns="gain", values="cell"), str)),
+                  "")
             stops = []
             for g in piv.columns:
                 bad = [f"<= {fmt(r)}" for r in piv.index if not piv.loc[r, g] >= V.HOLD_FRACTION]

@@ -272,3 +272,32 @@ def test_validate_prints_the_count():
     assert r.exit_code == 0 and f"needs n_samples = {math.ceil(math.log(40) / 0.005)}" in r.output
     r = CliRunner().invoke(main, ["validate", CONFIG, "--accuracy", "0.05"])
     assert r.exit_code != 0
+
+
+def test_report_semiglobal_section_on_a_synthetic_folder(tmp_path):
+    """The semi-global section on a synthetic sweep (no simulation): per-cell intervals, the RoA
+    figure per gain and the certified radius in the verdict (gain 2 works everywhere tested, 200 runs
+    per 0.25-rad bin up to |e(0)| = 0.875, the last edge; gain 1 nowhere)."""
+    import pathlib
+
+    from clx import _report_sections as S
+    from clx._report_inputs import Folder
+    from clx._report_text import Writer
+
+    e0 = np.tile(np.repeat(np.arange(4) * 0.25 + 0.125, 200), 2)
+    gain = np.repeat([1.0, 2.0], 800)
+    ok = (gain == 2.0)
+    df = pd.DataFrame(dict(sample=np.arange(e0.size), status="ok", e0=e0, theta_tilde0=np.tile(np.linspace(0, 1, 800), 2),
+                           e_final=np.where(ok, 1e-6, 1.0), rate_e=np.where(ok, 1.0, -1.0), theta_rel=1e-3, k_n1=gain))
+    f = Folder(path=pathlib.Path(tmp_path / "sg"), config=dict(name="sg", controller=dict(name="fsfb", gains=dict(
+        k_n1=dict(grid=[1.0, 2.0])))), manifest={}, facts=[{}], df=df,
+        meta=dict(experiment="semiglobal", claim="thm1", label="synthetic sg"), ts=None, traj=None)
+    rep = Writer([f], tmp_path / "report.md")
+    S.semiglobal(rep)
+    text = "\n".join(rep.lines)
+    lo, hi = exact_ci(200, 200)
+    assert f"100.0 % [{100 * lo:.1f}, {100 * hi:.1f}]" in text
+    assert "radius certified at 95 % per gain: 1: 0 rad, 2: 0.875 rad" in text
+    assert (tmp_path / "figures" / "roa_thm1_sg.png").exists()
+    title, v = rep.verdicts[0]
+    assert v.numbers["certified_radius"] == {1.0: 0.0, 2.0: 0.875} and v.verdict == V.HOLDS
