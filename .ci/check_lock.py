@@ -46,6 +46,8 @@ def main() -> int:
         if req.marker is not None and not req.marker.evaluate():
             continue
         name = canonicalize_name(req.name)
+        if name == canonicalize_name(project["name"]):  # an extra naming another (clx[cluster]): its own entries count
+            continue
         if name not in pins:
             problems.append(f"requirements.lock lacks {req.name} (pyproject: {req})")
         elif not req.specifier.contains(pins[name], prereleases=True):
