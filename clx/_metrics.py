@@ -200,3 +200,44 @@ def corrected_claim_metrics(
         floor_final=jnp.where(failed, nan, floor_final),
         ultimate_bound_holds=holds,
     )
+
+
+# How close to theta* counts as "at theta*": the adaptive solver holds theta_hat to about
+# rtol |theta| + atol per step, so |theta_hat - theta*| plateaus near that level once it gets there
+# (phase-1 measurement: ~1e-5 at rtol 1e-6). A factor of 100 above it is "reached theta*".
+STAR_TOL_FACTOR = 100.0
+
+
+def theta_star_tolerance(theta, rtol, atol) -> Scalar:
+    """``STAR_TOL_FACTOR (rtol |theta| + atol)``: the distance from ``theta*`` counted as reached."""
+    return STAR_TOL_FACTOR * (rtol * jnp.linalg.norm(theta) + atol)
+
+
+def theta_star_reach(ts: Float[Array, " T"], dist: Float[Array, " T"], t_complete, tol) -> dict[str, Scalar]:
+    """When ``dist = |theta_hat - theta*|`` first gets within ``tol`` after ``t_complete``, and the
+    mean exponential rate until then:
+
+    - ``t_reach_star``: the first saved ``t >= t_complete`` with ``dist(t) <= tol`` (NaN if never);
+    - ``rate_reach_star``: ``log(dist(t_c) / dist(t_reach)) / (t_reach - t_c)``, ``t_c`` the first
+      saved time ``>= t_complete`` (NaN when not reached or already within ``tol`` at ``t_c``).
+
+    Unlike a fit over all of ``t >= t_complete`` it is not flattened by the plateau at the solver
+    tolerance that follows."""
+    after = ts >= t_complete
+    below = after & jnp.isfinite(dist) & (dist <= tol)
+    reached = jnp.any(below)
+    i_r = jnp.argmax(below)
+    i_c = jnp.argmax(after)
+    t_r, t_c = ts[i_r], ts[i_c]
+    span = t_r - t_c
+    ok = reached & jnp.any(after) & (span > 0) & (dist[i_r] > 0) & jnp.isfinite(dist[i_c])
+    rate = jnp.log(jnp.where(ok, dist[i_c] / jnp.where(ok, dist[i_r], 1.0), 1.0)) / jnp.where(ok, span, 1.0)
+    return dict(t_reach_star=jnp.where(reached, t_r, jnp.nan), rate_reach_star=jnp.where(ok, rate, jnp.nan))
+
+
+def stack_completion_time(stack_times, stack_recorded, refresh_period) -> Scalar:
+    """The instant the active window (``StackMemory.active_window``) was completed: its last
+    recording instant, ``times[-1] + a * period`` for window ``a`` of a refreshed stack."""
+    complete = jnp.sum(jnp.all(stack_recorded, axis=1))
+    a = jnp.maximum(complete - 1, 0)
+    return stack_times[-1] + (0.0 if refresh_period is None else a * refresh_period)

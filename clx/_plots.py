@@ -279,3 +279,26 @@ def semiglobal_map(success, gain_labels, radius_labels, gain_name, path: pathlib
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     return path.name
+
+
+def robustness_curves(table, level: str, path: pathlib.Path, title: str) -> str:
+    """Medians of ``|e(t1)|``, ``|theta_tilde(t1)|/|theta|`` and ``|theta_hat(t1) - theta*|``
+    against one input's level, a line per batch (``table``: ``clx._report_robustness.robustness_rows``).
+    The level axis is symlog so that level 0 (the exact loop) is shown."""
+    fig, axes = _subplots(1, 3, figsize=(13, 3.4))
+    levels = table["level"].to_numpy(float)
+    positive = levels[levels > 0]
+    for label, g in table.groupby("label", sort=False):
+        for ax, col in zip(axes, ("e_final", "theta_rel", "theta_star_error")):
+            ax.plot(g["level"], g[col].clip(lower=1e-16), marker="o", label=label)
+    for ax, t in zip(axes, ("median |e(t1)|", "median |theta_tilde(t1)| / |theta|", "median |theta_hat(t1) - theta*|")):
+        ax.set_title(t, fontsize=9)
+        ax.set_yscale("log")
+        if positive.size:
+            ax.set_xscale("symlog", linthresh=float(positive.min()))
+        ax.set_xlabel(level)
+    axes[0].legend(fontsize=7)
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    _save(fig, path)
+    return path.name

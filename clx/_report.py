@@ -17,6 +17,7 @@ import click
 
 from . import _report_sections as S
 from ._report_inputs import MissingFactsError, load_folders
+from ._report_robustness import robustness, what_holds
 from ._report_stack import stack
 from ._report_text import Writer
 
@@ -31,6 +32,8 @@ def write_report(rep: Writer) -> pathlib.Path:
     S.semiglobal(rep)
     S.baselines(rep)
     S.bound_check(rep)
+    robustness(rep)
+    what_holds(rep)
     S.summary(rep)
     rep.out.write_text("\n".join(rep.lines) + "\n")
     return rep.out

@@ -7,12 +7,12 @@ No config is re-validated and no stack or gain condition is re-solved here.
 
 A folder's role comes from its ``clx_experiment.json`` (written by ``experiments/run_all.py``)::
 
-    {"experiment": "rates" | "baseline" | "semiglobal" | "stack",
+    {"experiment": "rates" | "baseline" | "semiglobal" | "stack" | "robustness",
      "claim": "thm1" | "thm2" | "thm3" | null, "label": "...", "in_hypotheses": bool,
      "variable": "placement" | "k_theta" | "refresh" | "radius" | null}
 
 or, without it, from the config's name (``thm*`` rates, ``baseline*``, ``exp-semiglobal*``,
-``exp-stack*``) and the theorem recorded in the facts.
+``exp-stack*``, ``exp-robust*``) and the theorem recorded in the facts.
 
 Folders written before the run recorded its facts are refused (``MissingFactsError``) with the
 way to redo them: ``clx resume DIR`` re-merges the kept chunks (no simulation) and records the
@@ -123,6 +123,8 @@ def infer_meta(config: dict, theorem: str | None, path: pathlib.Path) -> dict:
         exp = "stack"
     elif name.startswith("baseline"):
         exp = "baseline"
+    elif name.startswith("exp-robust"):
+        exp = "robustness"
     elif theorem is not None:
         exp = "rates"
     else:

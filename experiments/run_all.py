@@ -19,7 +19,11 @@ Experiments (SPEC section 5, issue 4):
 3. the stack: early / late / spread instants, k_theta sweep with wide |e(0)|, theta_hat0 sweep,
    fixed vs refreshed;
 4. baselines on the Theorem-1 batch: no CL, Slotine-Li, integral-CL-style stack, refreshed stack;
-5. theorem-bound check: ``certified_rate`` of every run (reported for every batch).
+5. theorem-bound check: ``certified_rate`` of every run (reported for every batch);
+6. robustness (SPEC section 7): per law (FSFB, OFB gradient, OFB composite, no CL, ICL), a grid
+   over one robustness input's level (``exp_robust_{noise,disturbance,coulomb,drift}_<law>``);
+   the corrected claims are measured on every run (their verdicts read the theorem batches and
+   the refreshed / ICL baselines).
 """
 
 from __future__ import annotations
@@ -68,14 +72,21 @@ EXPERIMENTS = {
     "semiglobal_ofb_composite": ("exp_semiglobal_ofb_composite.yaml", "grid_ofb",
                                  dict(experiment="semiglobal", claim="thm3", label="semi-global OFB composite (k)")),
 }
+ROBUST_LAWS = {"fsfb": "FSFB", "ofb_gradient": "OFB gradient", "ofb_composite": "OFB composite", "no_cl": "no CL",
+               "icl": "ICL"}
+ROBUST_INPUTS = {"noise": "noise_rms", "disturbance": "disturbance_max", "coulomb": "coulomb", "drift": "drift"}
+for _inp, _level in ROBUST_INPUTS.items():  # 6. robustness: one input's level grid per law (SPEC section 7)
+    for _law, _label in ROBUST_LAWS.items():
+        EXPERIMENTS[f"robust_{_inp}_{_law}"] = (f"exp_robust_{_inp}_{_law}.yaml", "robust",
+                                               dict(experiment="robustness", variable=_level, label=_label))
 SAME_BATCH = ("thm1", "baseline_no_cl", "baseline_slotine_li", "baseline_icl", "baseline_refreshed", "stack_early",
               "stack_late", "stack_spread")
 
 # samples per batch (per grid point for sweeps); None: the config's own n_samples
 SCALES = {
-    "small": dict(batch=8, ofb=8, conditions=2, grid=8, grid_ofb=8),
-    "moderate": dict(batch=256, ofb=192, conditions=24, grid=64, grid_ofb=32),
-    "full": dict(batch=None, ofb=None, conditions=None, grid=None, grid_ofb=None),
+    "small": dict(batch=8, ofb=8, conditions=2, grid=8, grid_ofb=8, robust=2),
+    "moderate": dict(batch=256, ofb=192, conditions=24, grid=64, grid_ofb=32, robust=32),
+    "full": dict(batch=None, ofb=None, conditions=None, grid=None, grid_ofb=None, robust=None),
 }
 MAX_TRAJECTORIES = 4096  # per-run trajectories kept (for the per-run stall test of the floor)
 SIDE_CAR = "clx_experiment.json"  # a folder's role in the report (read by clx.experiments.report)

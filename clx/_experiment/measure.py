@@ -20,14 +20,28 @@ import numpy as np
 import pandas as pd
 
 from .._cache import enable_compilation_cache
-from .._metrics import run_metrics, stack_floor
+from .._metrics import (
+    corrected_claim_metrics,
+    run_metrics,
+    shifted_error_norm,
+    stack_completion_time,
+    stack_fixed_point,
+    stack_floor,
+    theta_star_reach,
+    theta_star_tolerance,
+)
+from .._perturbation import Perturbation, PerturbationLevels
 from .._sharding import shard_batch
 from .._simulate import STATUS_NAMES, simulate
 from .histograms import SIGNALS, count_bins, log10_bins
 from .sampling import Plan
 
 METRIC_COLUMNS = ("e_final", "theta_tilde_final", "rate_e", "rate_theta", "rate_y", "certified_rate")
-FLOAT_COLUMNS = METRIC_COLUMNS + ("kappa", "lambda_min_stack", "stack_floor", "y0_norm", "e_max", "t_end")
+# SPEC section 7's corrected claims, about the CL fixed point theta* (``corrected_claim_metrics``)
+CORRECTED_COLUMNS = ("theta_star_error_final", "rate_theta_star", "certified_rate_star", "theta_star_floor",
+                     "ultimate_bound", "t_reach_star", "rate_reach_star", "theta_star_tol")
+FLOAT_COLUMNS = (METRIC_COLUMNS + ("kappa", "lambda_min_stack", "stack_floor", "y0_norm", "e_max", "t_end")
+                 + CORRECTED_COLUMNS)
 _COMPILED: dict = {}  # Plan.cache_key() -> CompiledBatch, a few per process
 
 
@@ -42,6 +56,7 @@ def measure_sample(plan: Plan, inputs: dict) -> dict:
         system, ctrl, plan.trajectory, plan.stack, q0=inputs["q0"], theta_hat0=inputs["theta_hat0"],
         dq0=inputs["dq0"], t1=cfg.t1, ts=plan.ts, rtol=cfg.solver.rtol, atol=cfg.solver.atol,
         max_steps=cfg.solver.max_steps, divergence_bound=cfg.solver.divergence_bound,
+        perturbation=sample_perturbation(plan, inputs),
     )
     e_norm = jnp.linalg.norm(sol.e, axis=-1)
     th_norm = jnp.linalg.norm(sol.theta_tilde, axis=-1)
@@ -55,6 +70,7 @@ def measure_sample(plan: Plan, inputs: dict) -> dict:
         success &= metrics["e_final"] <= cfg.success.e_final
     if cfg.success.theta_tilde_final is not None:
         success &= metrics["theta_tilde_final"] <= cfg.success.theta_tilde_final
+    corrected = corrected_metrics(plan, sol, system.theta, kappa)
     lo, hi = cfg.output.hist_range
     series = jnp.stack([e_norm, th_norm, sol.y_norm])  # (signal, time), in SIGNALS order
     return dict(
@@ -69,10 +85,40 @@ def measure_sample(plan: Plan, inputs: dict) -> dict:
         y0_norm=sol.y_norm[0],
         e_max=jnp.nanmax(e_norm),
         **metrics,
+        **corrected,
         bins=log10_bins(series, lo, hi, cfg.output.hist_bins),
         traj=dict(q=sol.q, dq=sol.dq, e=sol.e, tau=sol.tau, theta_hat=sol.theta_hat, theta_tilde=sol.theta_tilde,
                   y_norm=sol.y_norm),
     )
+
+
+def sample_perturbation(plan: Plan, inputs: dict) -> Perturbation | None:
+    """The sample's robustness inputs (``None`` without a ``perturbation`` section: the exact
+    loop): its levels from ``inputs["perturbation.<level>"]``, its waveforms from its key."""
+    if not plan.perturbed:
+        return None
+    names = PerturbationLevels.__dataclass_fields__
+    levels = PerturbationLevels(**{k: inputs[f"perturbation.{k}"] for k in names})
+    return Perturbation.from_key(inputs["perturbation_key"], levels, plan.n, plan.p,
+                                 num_tones=plan.config.perturbation.num_tones)
+
+
+def corrected_metrics(plan: Plan, sol, theta, kappa) -> dict:
+    """SPEC section 7's per-sample columns (``CORRECTED_COLUMNS`` and ``ultimate_bound_holds``),
+    about ``theta*`` of the active window at t1. The error vector about ``theta*`` comes from the
+    saved norms (``shifted_error_norm``: no saved state, so the per-sample cost stays a few
+    vector operations per saved time)."""
+    cfg = plan.config
+    theta_star = stack_fixed_point(sol.stack_Y, sol.stack_U, sol.stack_recorded)
+    y_star = shifted_error_norm(sol.y_norm, sol.theta_tilde, sol.theta_hat, theta_star)
+    period = None if plan.stack.refresh is None else float(plan.stack.refresh.period)
+    t_complete = stack_completion_time(jnp.asarray(plan.stack.times), sol.stack_recorded, period)
+    out = corrected_claim_metrics(sol.ts, sol.theta_hat, y_star, sol.stack_Y, sol.stack_U, sol.stack_recorded,
+                                  theta, kappa, t_complete, sol.status)
+    out.pop("floor_final")  # = theta_tilde_final
+    tol = theta_star_tolerance(theta, cfg.solver.rtol, cfg.solver.atol)
+    dist = jnp.linalg.norm(sol.theta_hat - theta_star, axis=-1)
+    return dict(**out, **theta_star_reach(sol.ts, dist, t_complete, tol), theta_star_tol=tol)
 
 
 def batch_function(plan: Plan):
@@ -143,6 +189,7 @@ def measure_chunk(plan: Plan, c: int, fn) -> ChunkResult:
     cols["status"] = np.asarray(STATUS_NAMES, dtype=object)[status]
     cols["success"] = np.asarray(out["success"])[v].astype(bool)
     cols["assumption1"] = np.asarray(out["assumption1"])[v].astype(bool)
+    cols["ultimate_bound_holds"] = np.asarray(out["ultimate_bound_holds"])[v].astype(bool)
     for name in FLOAT_COLUMNS:
         cols[name] = np.asarray(out[name], np.float64)[v]
     cols["num_steps"] = np.asarray(out["num_steps"], np.int64)[v]

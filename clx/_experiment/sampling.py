@@ -6,6 +6,12 @@ inputs come from ``fold_in(PRNGKey(seed), j)``, folded again with a fixed number
 at every grid point (common random numbers across a sweep). A sample's ``m1, m2`` are Property 1's
 bounds of its plant, computed by ``clx.systems.inertia_bounds`` (the same numbers as
 ``clx.theorem_constant``).
+
+With a ``perturbation`` section, the levels are inputs ``perturbation.<level>`` like any other
+(fixed, random or a grid axis) and each sample carries ``perturbation_key``: the key of input name
+``perturbation`` (the same folding), from which ``clx.Perturbation.from_key`` draws its waveforms
+(frequencies, phases) at measure time: a sample's waveform depends on ``(seed, j)`` only, and a
+level only scales it.
 """
 
 from __future__ import annotations
@@ -22,11 +28,15 @@ import numpy as np
 from .._system import inertia_bounds
 from .sampled import Sampled
 from .jax_setup import enable_x64
-from .schema import ExperimentConfig
+from .schema import ExperimentConfig, perturbation_entries
+
+PERTURBATION_KEY = "perturbation"  # the input name whose key draws a sample's perturbation waveforms
 
 # Columns of the summary table that a gain's column must not shadow (it is renamed gain_<name>).
 RESERVED_COLUMNS = ("e_final", "theta_tilde_final", "rate_e", "rate_theta", "rate_y", "certified_rate", "sample",
-                    "status", "kappa", "success", "assumption1", "grid_point")
+                    "status", "kappa", "success", "assumption1", "grid_point", "theta_star_error_final",
+                    "rate_theta_star", "certified_rate_star", "theta_star_floor", "ultimate_bound",
+                    "ultimate_bound_holds", "t_reach_star", "rate_reach_star", "theta_star_tol")
 
 
 def bounds_block(n: int) -> int:
@@ -104,6 +114,7 @@ class Plan:
     gain_names: list
     bounds_cache: dict = dataclasses.field(default_factory=dict)
     _random_jit: object = None
+    _key_jit: object = None
 
     # -- sizes
     @property
@@ -154,6 +165,22 @@ class Plan:
             self._random_jit = jax.jit(jax.vmap(draw_one))
         return self._random_jit
 
+    @property
+    def perturbed(self) -> bool:
+        return self.config.perturbation is not None
+
+    def perturbation_keys(self, j: np.ndarray) -> np.ndarray:
+        """The perturbation key of each repetition ``j`` (uint32, one row per sample)."""
+        if self._key_jit is None:
+            seed = self.config.seed
+
+            def key_one(jj):
+                key = jax.random.fold_in(jax.random.PRNGKey(seed), jj)
+                return jax.random.fold_in(key, input_key(PERTURBATION_KEY))
+
+            self._key_jit = jax.jit(jax.vmap(key_one))
+        return np.asarray(self._key_jit(jnp.asarray(j)))
+
     def sample_inputs(self, indices: np.ndarray) -> dict[str, np.ndarray]:
         """Per-sample inputs of the batch function (numpy, leading axis = samples), with each
         sample's Property 1 bounds ``m1``, ``m2``."""
@@ -178,6 +205,8 @@ class Plan:
                 value = values[multi[axis]]
             out[name] = np.ascontiguousarray(value, dtype=np.float64)
         out["m1"], out["m2"] = plant_inertia_bounds(self.system, out["theta"], self.bounds_cache)
+        if self.perturbed:
+            out["perturbation_key"] = self.perturbation_keys(j)
         return out
 
     # -- controllers
@@ -206,6 +235,7 @@ class Plan:
             if name == "dq0" and not self.config.sampling.violate_assumption1:
                 continue
             base = name[len("gain."):] if name.startswith("gain.") else name
+            base = base[len("perturbation."):] if base.startswith("perturbation.") else base
             if name.startswith("gain.") and base in RESERVED_COLUMNS:
                 base = f"gain_{base}"
             v = inputs[name]
@@ -243,6 +273,9 @@ def make_plan(config: ExperimentConfig, out) -> Plan:
         axis = grid_axes.index(f"controller.gains.{name}") if s.is_grid else None
         spec[f"gain.{name}"] = (s, tuple(s.shape()), axis)
         gain_names.append(name)
+    for name, s in perturbation_entries(config.perturbation).items():  # every level is a column
+        axis = grid_axes.index(f"perturbation.{name}") if s.is_grid else None
+        spec[f"perturbation.{name}"] = (s, (), axis)
     return Plan(
         config=config, out=pathlib.Path(out), system=system, trajectory=config.build_trajectory(),
         stack=config.build_stack(), controller_cls=cls, controller_extra=extra,

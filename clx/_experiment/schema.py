@@ -26,6 +26,11 @@ Schema (defaults in brackets)::
                  plots [true]}
     success:    {e_final [0.01], theta_tilde_final [null]}   a sample succeeds when its status
                 is ok and its final errors are at most these (null: not required)
+    perturbation: null | {noise_rms [0], noise_cutoff [30], disturbance_max [0],
+                disturbance_cutoff [5], coulomb [0], coulomb_eps [0.05], drift [0],
+                drift_omega [0.1], num_tones [16]}   robustness inputs (``clx.PerturbationLevels``,
+                SPEC section 7); each level a sampled scalar (a number, a distribution or a grid,
+                not normal); absent: the exact loop. Waveforms drawn per sample from its key.
 
 
 Sampled values: see ``sampled.py``. Sweeps: the grid is the outer product of all grid axes (in
@@ -42,7 +47,7 @@ from typing import Annotated, Any
 
 import numpy as np
 import yaml
-from pydantic import BaseModel, BeforeValidator, ConfigDict, Field
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, PlainSerializer, ValidationInfo
 
 from .._registry import CONTROLLERS, DEFAULT_TRAJECTORY, TRAJECTORIES, make_system
 from .._stack import Refresh, Stack
@@ -162,6 +167,53 @@ class SuccessConfig(_Strict):
     theta_tilde_final: float | None = Field(None, gt=0)
 
 
+PERTURBATION_LEVELS = ("noise_rms", "noise_cutoff", "disturbance_max", "disturbance_cutoff", "coulomb", "coulomb_eps",
+                       "drift", "drift_omega")
+
+
+def _parse_level(raw, info: ValidationInfo):
+    """A scalar sampled level (not ``normal``) whose every possible value obeys
+    ``clx.PerturbationLevels``' rule for that level."""
+    from .._perturbation import PerturbationLevels
+
+    value = parse_sampled(raw, relative=False, normal=False, what="a perturbation level")
+    if value.shape() != ():
+        raise ValueError(f"must be a scalar level, got shape {value.shape()}")
+    for v in value.support():
+        PerturbationLevels(**{info.field_name: float(v)})
+    return value
+
+
+SampledLevel = Annotated[Any, BeforeValidator(_parse_level),
+                         PlainSerializer(lambda s: s.raw if isinstance(s, Sampled) else s, return_type=Any)]
+
+
+def _level_default(value: float):
+    return Field(default_factory=lambda: parse_sampled(value, relative=False), validate_default=False)
+
+
+class PerturbationConfig(_Strict):
+    """Robustness inputs (SPEC section 7): ``clx.PerturbationLevels``' fields, each a sampled scalar
+    (defaults: all off); ``num_tones``: sinusoids per joint of the noise and disturbance waveforms."""
+
+    noise_rms: SampledLevel = _level_default(0.0)
+    noise_cutoff: SampledLevel = _level_default(30.0)
+    disturbance_max: SampledLevel = _level_default(0.0)
+    disturbance_cutoff: SampledLevel = _level_default(5.0)
+    coulomb: SampledLevel = _level_default(0.0)
+    coulomb_eps: SampledLevel = _level_default(0.05)
+    drift: SampledLevel = _level_default(0.0)
+    drift_omega: SampledLevel = _level_default(0.1)
+    num_tones: int = Field(16, ge=1, le=256)
+
+
+def perturbation_entries(perturbation) -> dict[str, Sampled]:
+    """The levels of a ``perturbation`` section, by name (empty when there is none)."""
+    if perturbation is None:
+        return {}
+    return {name: getattr(perturbation, name) for name in PERTURBATION_LEVELS}
+
+
 class ExperimentConfig(_Strict):
     name: str = Field(min_length=1)
     description: str = ""
@@ -177,6 +229,7 @@ class ExperimentConfig(_Strict):
     solver: SolverConfig = Field(default_factory=SolverConfig)
     output: OutputConfig = Field(default_factory=OutputConfig)
     success: SuccessConfig = Field(default_factory=SuccessConfig)
+    perturbation: PerturbationConfig | None = None
 
     # ---- derived -------------------------------------------------------------------------
 
@@ -184,6 +237,7 @@ class ExperimentConfig(_Strict):
         """Sweep axes ``(dotted path, Sampled)`` in outer-product order."""
         axes = [(f"controller.gains.{k}", v) for k, v in self.controller.gains.items() if v.is_grid]
         axes += [(f"sampling.{k}", v) for k, v in self.sampling.entries().items() if v.is_grid]
+        axes += [(f"perturbation.{k}", v) for k, v in perturbation_entries(self.perturbation).items() if v.is_grid]
         return axes
 
     @property
@@ -241,6 +295,8 @@ class ExperimentConfig(_Strict):
         d["trajectory"] = {"name": name, **plain_data(kwargs)}
         d["system"] = {k: v for k, v in d["system"].items() if v is not None}
         d["chunk_size"] = self.resolved_chunk_size
+        if d.get("perturbation", 0) is None:
+            d.pop("perturbation")  # no section: the exact loop, and the fingerprint of a config without it
         try:
             d["controller"]["gains"] = {**_default_gains(self.controller_class()), **d["controller"]["gains"]}
         except Exception:  # a controller without introspectable defaults: keep what was given

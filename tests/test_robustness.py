@@ -1,0 +1,142 @@
+"""Robustness inputs through the runner (config -> sampling -> measure -> store), the corrected-claim
+verdict rules on synthetic tables, and the report's Robustness / What-does-hold sections."""
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+
+import clx
+from clx import _verdicts as V
+from clx.experiments import ConfigError, load_config, report
+from tiny_results import ROOT, TINY
+
+CFG = ROOT / "configs" / "thm1_fsfb.yaml"
+LEVELS = ("noise_rms", "noise_cutoff", "disturbance_max", "disturbance_cutoff", "coulomb", "coulomb_eps", "drift",
+          "drift_omega")
+ZERO = "perturbation={noise_rms: 0.0, disturbance_max: 0.0, coulomb: 0.0, drift: 0.0}"
+NOISE = "perturbation={noise_rms: {grid: [0.0, 0.003]}, disturbance_max: 0.0}"
+
+
+def run(path, *overrides):
+    return clx.run_experiment(CFG, path, overrides=TINY + list(overrides), progress=False)
+
+
+def summary(path) -> pd.DataFrame:
+    return pd.read_parquet(path / "summary.parquet")
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    root = tmp_path_factory.mktemp("robust")
+    out = dict(
+        exact=run(root / "exact", "n_samples=4", "chunk_size=4"),
+        zero=run(root / "zero", "n_samples=4", "chunk_size=4", ZERO),
+        noise4=run(root / "noise4", "n_samples=2", "chunk_size=4", NOISE),
+        noise2=run(root / "noise2", "n_samples=2", "chunk_size=2", NOISE),
+    )
+    return out
+
+
+def test_all_zero_levels_give_exactly_the_exact_table(runs):
+    exact, zero = summary(runs["exact"]), summary(runs["zero"])
+    levels = [c for c in zero.columns if c in LEVELS]
+    assert sorted(levels) == sorted(LEVELS) and not any(c in exact.columns for c in LEVELS)
+    assert np.all(zero[["noise_rms", "disturbance_max", "coulomb", "drift"]].to_numpy() == 0.0)
+    pd.testing.assert_frame_equal(zero.drop(columns=levels), exact, check_exact=True)
+    for col in ("theta_star_error_final", "ultimate_bound", "theta_star_floor", "t_reach_star"):
+        assert col in exact.columns and np.isfinite(exact[col]).all()
+
+
+def test_noise_table_reproducible_and_independent_of_the_chunk_size(runs):
+    a, b = summary(runs["noise4"]), summary(runs["noise2"])
+    pd.testing.assert_frame_equal(a, b, check_exact=True)
+    assert a["noise_rms"].tolist() == [0.0, 0.0, 0.003, 0.003]
+    # grid point 0 (noise 0) is the exact loop on the same draws (common random numbers)
+    exact = summary(runs["exact"]).iloc[:2].reset_index(drop=True)
+    quiet = a.iloc[:2].reset_index(drop=True)
+    for col in ("e_final", "theta_tilde_final", "rate_e", "theta_star_error_final", "q0_0", "theta_1"):
+        np.testing.assert_array_equal(quiet[col], exact[col])
+    noisy = a.iloc[2:].reset_index(drop=True)
+    np.testing.assert_array_equal(noisy["q0_0"], quiet["q0_0"])
+    assert np.all(noisy["e_final"] != quiet["e_final"])  # the noise reaches the loop
+
+
+def test_bad_perturbation_sections_are_refused_with_the_key_path():
+    with pytest.raises(ConfigError, match=r"perturbation\.noise_level"):
+        load_config(CFG, ["perturbation={noise_level: 0.1}"])
+    with pytest.raises(ConfigError, match=r"perturbation\.drift.*< 1"):
+        load_config(CFG, ["perturbation={drift: {grid: [0.0, 1.5]}}"])
+    with pytest.raises(ConfigError, match=r"perturbation\.coulomb.*normal"):
+        load_config(CFG, ["perturbation={coulomb: {normal: [0.1, 0.1]}}"])
+    cfg = load_config(CFG, ["perturbation={noise_rms: {grid: [0.0, 0.001, 0.01]}}"])
+    assert cfg.grid_shape == (3,) and cfg.to_dict()["perturbation"]["noise_rms"] == {"grid": [0.0, 0.001, 0.01]}
+    assert "perturbation" not in load_config(CFG).to_dict()  # old fingerprints stay valid
+
+
+# ---- verdict rules of the corrected claims, on synthetic tables -------------------------------------
+
+
+def star_table(n, *, meets_frac=1.0, seed=0):
+    rng = np.random.default_rng(seed)
+    miss = rng.random(n) >= meets_frac
+    tol = np.full(n, 4e-4)
+    return pd.DataFrame(dict(
+        status="ok", theta_norm=3.6, theta_star_tol=tol,
+        t_reach_star=np.where(miss, np.nan, 6.0),
+        theta_star_error_final=np.where(miss, 0.3, 1e-5),
+        certified_rate_star=np.full(n, 0.2),
+        rate_reach_star=np.full(n, 9.0),
+        theta_star_floor=np.full(n, 0.1),
+        ultimate_bound=np.where(miss, 0.05, 0.4),
+    ))
+
+
+def test_theta_star_convergence_rule():
+    holds = V.theta_star_convergence_verdict(*V.count(V.theta_star_convergence_mask(star_table(200))))
+    assert holds.verdict == V.HOLDS
+    failing = star_table(200, meets_frac=0.7)
+    fails = V.theta_star_convergence_verdict(*V.count(V.theta_star_convergence_mask(failing)))
+    assert fails.verdict == V.FAILS
+    small = V.theta_star_convergence_verdict(*V.count(V.theta_star_convergence_mask(star_table(8))))
+    assert small.verdict == V.INCONCLUSIVE  # 8 of 8: the 95 % lower bound is only 0.63
+    bound_broken = star_table(200)
+    bound_broken["certified_rate_star"] = -0.1
+    assert V.theta_star_convergence_verdict(*V.count(V.theta_star_convergence_mask(bound_broken))).verdict == V.FAILS
+
+
+def test_ultimate_bound_rule():
+    assert V.ultimate_bound_verdict(*V.count(V.ultimate_bound_mask(star_table(200)))).verdict == V.HOLDS
+    assert V.ultimate_bound_verdict(*V.count(V.ultimate_bound_mask(star_table(200, meets_frac=0.8)))).verdict == V.FAILS
+    singular = star_table(200)
+    singular["ultimate_bound"] = np.nan  # A singular: the bound is not established
+    assert V.ultimate_bound_verdict(*V.count(V.ultimate_bound_mask(singular))).verdict == V.FAILS
+
+
+def test_recovery_rule():
+    def v(verdict):
+        return V.Verdict("b", verdict, "r", "c")
+
+    assert V.recovery_verdict([v(V.HOLDS), v(V.HOLDS)]).verdict == V.HOLDS
+    assert V.recovery_verdict([v(V.HOLDS), v(V.FAILS)]).verdict == V.FAILS
+    assert V.recovery_verdict([v(V.HOLDS), v(V.INCONCLUSIVE)]).verdict == V.INCONCLUSIVE
+    assert V.recovery_verdict([]).verdict == V.INCONCLUSIVE
+
+
+# ---- the report's two sections on tiny folders --------------------------------------------------------
+
+
+def test_report_has_robustness_and_what_holds_sections(runs, tmp_path):
+    (runs["exact"] / "clx_experiment.json").write_text(json.dumps(dict(experiment="rates", claim="thm1", label="tiny")))
+    (runs["noise4"] / "clx_experiment.json").write_text(json.dumps(
+        dict(experiment="robustness", variable="noise_rms", label="tiny noise")))
+    path = report([runs["exact"], runs["noise4"]], out=tmp_path / "report.md")
+    text = path.read_text()
+    assert "## Robustness" in text and "## What does hold" in text
+    robust = text.split("## Robustness")[1].split("\n## ")[0]
+    assert "noise_rms" in robust and "| tiny noise |" in robust and "figures/robustness_noise_rms.png" in robust
+    assert (tmp_path / "figures" / "robustness_noise_rms.png").exists()
+    holds = text.split("## What does hold")[1].split("\n## Summary")[0]
+    assert holds.count("Verdict: ") == 3
+    assert "theta*" in holds and "tiny" in holds
