@@ -51,11 +51,8 @@ class PerturbationLevels(eqx.Module):
     drift_omega: Scalar = eqx.field(converter=as_float_array, default=0.1)
 
     def __check_init__(self):
-        for name in ("noise_rms", "disturbance_max", "coulomb", "drift"):
-            _check_scalar(name, getattr(self, name), lambda v: v >= 0, ">= 0")
-        for name in ("noise_cutoff", "disturbance_cutoff", "coulomb_eps", "drift_omega"):
-            _check_scalar(name, getattr(self, name), lambda v: v > 0, "> 0")
-        _check_scalar("drift", self.drift, lambda v: v < 1, "< 1 (theta(t) must keep its sign)")
+        for name in LEVEL_RULES:
+            _check_scalar(name, getattr(self, name))
 
     @staticmethod
     def from_mapping(levels: Mapping) -> "PerturbationLevels":
@@ -67,11 +64,33 @@ class PerturbationLevels(eqx.Module):
         return PerturbationLevels(**dict(levels))
 
 
-def _check_scalar(name, value, ok, rule):
+# Each level's allowed values: (test, rule text). Pure Python, so a config check needs no jax.
+_NONNEGATIVE = (lambda v: v >= 0, ">= 0")
+_POSITIVE = (lambda v: v > 0, "> 0")
+LEVEL_RULES = {
+    "noise_rms": [_NONNEGATIVE],
+    "noise_cutoff": [_POSITIVE],
+    "disturbance_max": [_NONNEGATIVE],
+    "disturbance_cutoff": [_POSITIVE],
+    "coulomb": [_NONNEGATIVE],
+    "coulomb_eps": [_POSITIVE],
+    "drift": [_NONNEGATIVE, (lambda v: v < 1, "< 1 (theta(t) must keep its sign)")],
+    "drift_omega": [_POSITIVE],
+}
+
+
+def check_level(name: str, value: float) -> None:
+    """Raise ValueError unless ``value`` is an allowed value of level ``name``."""
+    for ok, rule in LEVEL_RULES[name]:
+        if not bool(ok(float(value))):
+            raise ValueError(f"perturbation.{name} must be {rule}, got {float(value)}")
+
+
+def _check_scalar(name, value):
     if jnp.ndim(value) != 0:
         raise ValueError(f"perturbation.{name} must be a scalar, got shape {jnp.shape(value)}")
-    if is_concrete(value) and not bool(ok(float(value))):
-        raise ValueError(f"perturbation.{name} must be {rule}, got {float(value)}")
+    if is_concrete(value):
+        check_level(name, float(value))
 
 
 def _sum_tones(terms: Float[Array, "K n"]) -> Float[Array, " n"]:

@@ -26,11 +26,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._system import inertia_bounds
-from .sampled import Sampled
+from .sampled import Sampled, can_be_nonzero
 from .jax_setup import enable_x64
 from .schema import ExperimentConfig, perturbation_entries
 
 PERTURBATION_KEY = "perturbation"  # the input name whose key draws a sample's perturbation waveforms
+ACTIVE_LEVELS = ("noise_rms", "disturbance_max", "coulomb", "drift")  # the levels that switch an input on
 
 # Columns of the summary table that a gain's column must not shadow (it is renamed gain_<name>).
 RESERVED_COLUMNS = ("e_final", "theta_tilde_final", "rate_e", "rate_theta", "rate_y", "certified_rate", "sample",
@@ -167,7 +168,12 @@ class Plan:
 
     @property
     def perturbed(self) -> bool:
-        return self.config.perturbation is not None
+        """Whether the runs get robustness inputs: a ``perturbation`` section some level of which can
+        be non-zero. A section with every level fixed at 0 runs the exact loop (``perturbation=None``),
+        so its table is the exact one bit for bit; a zero level inside a perturbed batch adds exact
+        zeros but is a different XLA program, equal to the exact path only to rounding (~1e-14)."""
+        entries = perturbation_entries(self.config.perturbation)
+        return any(can_be_nonzero(entries[k]) for k in ACTIVE_LEVELS if k in entries)
 
     def perturbation_keys(self, j: np.ndarray) -> np.ndarray:
         """The perturbation key of each repetition ``j`` (uint32, one row per sample)."""

@@ -174,13 +174,13 @@ PERTURBATION_LEVELS = ("noise_rms", "noise_cutoff", "disturbance_max", "disturba
 def _parse_level(raw, info: ValidationInfo):
     """A scalar sampled level (not ``normal``) whose every possible value obeys
     ``clx.PerturbationLevels``' rule for that level."""
-    from .._perturbation import PerturbationLevels
+    from .._perturbation import check_level
 
     value = parse_sampled(raw, relative=False, normal=False, what="a perturbation level")
     if value.shape() != ():
         raise ValueError(f"must be a scalar level, got shape {value.shape()}")
     for v in value.support():
-        PerturbationLevels(**{info.field_name: float(v)})
+        check_level(info.field_name, float(v))
     return value
 
 
