@@ -183,7 +183,7 @@ def test_shipped_experiment_configs_validate_at_every_scale():
         for scale in run_all.SCALES:
             cfg = load_config(ROOT_CONFIGS / file, run_all.overrides_for(ROOT_CONFIGS / file, group, scale))
             assert cfg.n_samples >= 1, name
-        assert meta["experiment"] in ("rates", "baseline", "stack", "semiglobal")
+        assert meta["experiment"] in ("rates", "baseline", "stack", "semiglobal", "robustness")
     # the same-batch folders share what determines the random inputs
     base = load_config(ROOT_CONFIGS / run_all.EXPERIMENTS["thm1"][0])
     for name in run_all.SAME_BATCH:

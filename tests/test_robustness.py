@@ -148,3 +148,29 @@ def test_report_has_robustness_and_what_holds_sections(runs, tmp_path):
     holds = text.split("## What does hold")[1].split("\n## Summary")[0]
     assert holds.count("Verdict: ") == 3
     assert "theta*" in holds and "tiny" in holds
+
+
+# ---- the new per-sample metrics against numpy ---------------------------------------------------------
+
+
+def test_theta_star_reach_and_stack_completion_against_numpy():
+    import jax.numpy as jnp
+
+    from clx._metrics import stack_completion_time, theta_star_reach
+
+    ts = np.linspace(0.0, 10.0, 101)
+    t_c, rate, plateau = 2.0, 4.0, 3e-6
+    dist = np.where(ts < t_c, 1.0, np.maximum(0.5 * np.exp(-rate * (ts - t_c)), plateau))  # decay then plateau
+    tol = 1e-4
+    got = {k: float(v) for k, v in theta_star_reach(jnp.asarray(ts), jnp.asarray(dist), t_c, tol).items()}
+    i_c = np.argmax(ts >= t_c)
+    i_r = np.flatnonzero((ts >= t_c) & (dist <= tol))[0]
+    assert got["t_reach_star"] == ts[i_r]
+    np.testing.assert_allclose(got["rate_reach_star"], np.log(dist[i_c] / dist[i_r]) / (ts[i_r] - ts[i_c]), rtol=1e-12)
+    np.testing.assert_allclose(got["rate_reach_star"], rate, rtol=1e-9)  # the decay's own rate, not the plateau's
+    never = theta_star_reach(jnp.asarray(ts), jnp.asarray(np.full_like(ts, 1e-2)), t_c, tol)
+    assert np.isnan(float(never["t_reach_star"])) and np.isnan(float(never["rate_reach_star"]))
+    times = jnp.array([0.5, 1.0, 2.0])
+    recorded = jnp.array([[True, True, True], [True, True, True], [True, False, False]])
+    assert float(stack_completion_time(times, recorded, 5.0)) == 2.0 + 5.0  # window 1 is the newest complete
+    assert float(stack_completion_time(times, recorded[:1], None)) == 2.0
