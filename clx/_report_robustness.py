@@ -47,8 +47,9 @@ def robustness_rows(folders, level: str) -> pd.DataFrame:
 def robustness(rep: Writer):
     rep.w("## Robustness (SPEC section 7)", "",
           "Each robustness input is sampled per run from the run's key (band-limited sums of sinusoids for noise and "
-          "disturbance, smoothed Coulomb friction absent from the regressor, sinusoidal parameter drift); a zero level "
-          "is the exact loop, bit for bit. Per input, the rows where every other input is off; medians over the ok "
+          "disturbance, smoothed Coulomb friction absent from the regressor, sinusoidal parameter drift). A section with "
+          "every level at 0 runs the exact loop, bit for bit; a level 0 inside a perturbed batch matches it to rounding "
+          "(another XLA program). Per input, the rows where every other input is off; medians over the ok "
           "runs. `theta_tilde(t1)/theta` is the parameter floor, `|theta_hat - theta*|` the distance to the CL fixed "
           "point of the recorded stack (which the inputs move), `|theta - theta*|` that fixed point's own offset.", "")
     folders = [f for f in rep.folders if any(c in f.df.columns for c in INPUTS)]
