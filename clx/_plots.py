@@ -296,6 +296,7 @@ def robustness_curves(table, level: str, path: pathlib.Path, title: str) -> str:
         ax.set_yscale("log")
         if positive.size:
             ax.set_xscale("symlog", linthresh=float(positive.min()))
+            ax.set_xlim(-0.2 * float(positive.min()), 1.5 * float(positive.max()))
         ax.set_xlabel(level)
     axes[0].legend(fontsize=7)
     fig.suptitle(title, fontsize=10)
