@@ -134,8 +134,9 @@ def test_report_has_a_verdict_per_claim(tiny, tmp_path):
     path = report([tiny], out=tmp_path / "report.md")
     text = path.read_text()
     verdicts = re.findall(r"^Verdict: (holds|fails|inconclusive) \(.+\)$", text, flags=re.M)
-    # Theorems 1-3, the stack claim, the semi-global region of each of the three laws
-    assert len(verdicts) == 7
+    # Theorems 1-3, the stack claim, the semi-global region of each of the three laws, the three
+    # corrected claims of SPEC section 7
+    assert len(verdicts) == 10
     assert "## Summary of verdicts" in text and text.index("Summary of verdicts") < text.index("## Theorem 1")
     # the criterion is stated before the evidence in every theorem section
     for key in ("Theorem 1", "Theorem 2", "Theorem 3"):
@@ -153,7 +154,7 @@ def test_report_cli(tiny, tmp_path):
     out = tmp_path / "r.md"
     res = CliRunner().invoke(main, ["report", str(tiny / "thm1"), str(tiny / "kt"), "--out", str(out)])
     assert res.exit_code == 0, res.output
-    assert "7 verdicts" in res.output and out.is_file()
+    assert "10 verdicts" in res.output and out.is_file()
     res = CliRunner().invoke(main, ["report", str(tmp_path)])  # no results folder there
     assert res.exit_code != 0 and "no results folder" in res.output
 
