@@ -222,7 +222,7 @@ def test_folder_without_facts_is_refused_with_the_way_to_redo_it(tiny, tmp_path)
 
 REPORT_MODULES = {"clx._report", "clx._report_inputs", "clx._report_analysis", "clx._report_text",
                   "clx._report_sections", "clx._report_stack", "clx._plots", "clx._verdicts", "clx._experiment",
-                  "clx._experiment.histograms"}
+                  "clx._experiment.histograms", "clx._report_robustness", "clx._stats"}
 
 
 def _clx_imports(module: str) -> set[str]:
