@@ -55,7 +55,8 @@ def validate(config, overrides):
         _fail(err)
     grid = f" ({cfg.n_grid} grid points x {cfg.n_samples})" if cfg.n_grid > 1 else ""
     click.echo(f"ok: {cfg.name}: {cfg.n_total} samples{grid}, {cfg.n_chunks} chunks of {cfg.resolved_chunk_size}, "
-               f"controller {cfg.controller.name}, t1 = {cfg.t1} s")
+               f"controller {cfg.controller.name}{' (user law from ' + cfg.controller.module + ')' if cfg.controller.module else ''}"
+               f", t1 = {cfg.t1} s")
 
 
 def summary_rows(table) -> list[list]:

@@ -13,14 +13,14 @@ from ._baselines import ICL, NoCL, SlotineLi
 from ._controller import FSFB, AbstractController, OFBComposite, OFBGradient
 from ._lagrangian import ThreeLinkPlanar, TwoLinkVertical
 from ._system import AbstractSystem, TwoLinkPlanar
-from ._trajectory import AbstractTrajectory, SinusoidRamp
+from ._trajectory import AbstractTrajectory, MultiSine, SinusoidRamp
 
 SYSTEMS: dict[str, type[AbstractSystem]] = {
     "two_link_planar": TwoLinkPlanar,
     "two_link_vertical": TwoLinkVertical,
     "three_link_planar": ThreeLinkPlanar,
 }
-TRAJECTORIES: dict[str, type[AbstractTrajectory]] = {"sinusoid_ramp": SinusoidRamp}
+TRAJECTORIES: dict[str, type[AbstractTrajectory]] = {"sinusoid_ramp": SinusoidRamp, "multi_sine": MultiSine}
 CONTROLLERS: dict[str, type[AbstractController]] = {
     "fsfb": FSFB,
     "ofb_gradient": OFBGradient,

@@ -63,7 +63,9 @@ class Folder:
 
     @property
     def controller(self) -> str:
-        return str(self.config["controller"]["name"])
+        """The built-in law's name, or ``user law: Name from file.py`` for a user's law (which is
+        judged against its own ``theorem`` class variable, recorded in the facts)."""
+        return user_law_label(self.manifest) or str(self.config["controller"]["name"])
 
     @property
     def theorem(self) -> str | None:
@@ -112,6 +114,17 @@ class Folder:
                         cols.append(c)
                         break
         return cols
+
+
+def user_law_label(manifest: dict) -> str | None:
+    """``user law: SigmaMod from sigma_mod.py`` (or ``... defined in Python``) for a folder whose
+    manifest records a user's law; None for a built-in (or an older manifest)."""
+    ctrl = manifest.get("controller") or {}
+    if ctrl.get("builtin", True):
+        return None
+    name = str(ctrl.get("cls", ctrl.get("name", "?"))).rsplit(".", 1)[-1]
+    module = ctrl.get("module")
+    return f"user law: {name} from {pathlib.Path(module).name}" if module else f"user law: {name} defined in Python"
 
 
 def infer_meta(config: dict, theorem: str | None, path: pathlib.Path) -> dict:

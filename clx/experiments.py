@@ -5,6 +5,9 @@
     results = ex.load(folder)              # .table, .timeseries, .manifest, .config, .facts
     ex.report([folder], "report.md")
 
+    # your own law, defined in a notebook cell (checked like a file's; runs in this process):
+    folder = ex.run(config_dict, "runs/mine", controller=MyLaw)
+
 For scale-out engines: ``make_plan`` -> ``pending_chunks`` -> ``run_chunk`` (per chunk, anywhere
 the folder is reachable) -> ``merge_results``; ``batch_function(plan)`` is the vmapped per-sample
 measurement, ``shard_batch`` / ``sharded_vmap`` split a batch over a host's devices, and
@@ -34,6 +37,8 @@ from ._sharding import batch_sharding as batch_sharding, shard_batch as shard_ba
 run = run_experiment
 
 
-def validate(config_or_path, overrides=()) -> ExperimentConfig:
-    """Load and check a config (``ConfigError`` names every problem's key path); runs nothing."""
-    return load_config(config_or_path, overrides)
+def validate(config_or_path, overrides=(), *, controller=None, trajectory=None) -> ExperimentConfig:
+    """Load and check a config (``ConfigError`` names every problem's key path); runs nothing.
+    ``controller`` / ``trajectory``: a class or factory defined in Python, checked like a user
+    file's (see ``run``)."""
+    return load_config(config_or_path, overrides, controller=controller, trajectory=trajectory)

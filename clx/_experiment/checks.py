@@ -11,6 +11,7 @@ import numpy as np
 from .._registry import CONTROLLERS, DEFAULT_TRAJECTORY, SYSTEMS, TRAJECTORIES, load_from_file
 from .sampled import can_be_nonzero
 from .schema import ExperimentConfig, gain_fields
+from . import user_sections as U
 
 
 def _accepted_kwargs(factory) -> set[str] | None:
@@ -69,7 +70,21 @@ def check_semantics(config: ExperimentConfig) -> list[tuple[str, str]]:
 
     # --- trajectory
     tc = config.trajectory
-    if tc.name is None and sc.name not in DEFAULT_TRAJECTORY:
+    traj = None
+    user_traj = U.is_user_trajectory(config)
+    try:
+        traj_fixed, traj_sampled = config.trajectory_params()
+    except ValueError as err:
+        problems.append((str(err).split(":", 1)[0], str(err).split(": ", 1)[1]))
+        traj_fixed, traj_sampled = None, {}
+    if traj_fixed is None:
+        pass
+    elif user_traj and tc.name is None:
+        problems.append(("trajectory.name", f"required with trajectory.module: the class or factory in {tc.module}"))
+    elif user_traj:
+        found, traj = U.check_user_trajectory_section(config, system, tc.name, traj_fixed, traj_sampled)
+        problems += found
+    elif tc.name is None and sc.name not in DEFAULT_TRAJECTORY:
         problems.append(("trajectory.name", f"required: system {sc.name!r} has no default trajectory; "
                                             f"allowed: {', '.join(sorted(TRAJECTORIES))}"))
     elif tc.name is not None and tc.name not in TRAJECTORIES:
@@ -81,7 +96,10 @@ def check_semantics(config: ExperimentConfig) -> list[tuple[str, str]]:
         for key in bad:
             problems.append((f"trajectory.{key}", f"unknown key for trajectory {name!r}; allowed: "
                                                   f"{', '.join(['name'] + sorted(accepted))}"))
-        if not bad:
+        if not bad and traj_sampled:  # a built-in with parameters drawn per run: built traced, as in a batch
+            found, traj = U.check_user_trajectory_section(config, system, name, traj_fixed, traj_sampled)
+            problems += found
+        elif not bad:
             try:
                 traj = config.build_trajectory()
                 qd = np.asarray(traj.position(0.0))
@@ -92,8 +110,17 @@ def check_semantics(config: ExperimentConfig) -> list[tuple[str, str]]:
 
     # --- controller
     cc = config.controller
-    if cc.name not in CONTROLLERS:
-        problems.append(("controller.name", f"unknown controller {cc.name!r}; allowed: {', '.join(sorted(CONTROLLERS))}"))
+    if U.is_user_controller(config):
+        if traj is None and not problems:
+            try:
+                traj = config.build_trajectory()
+            except Exception as err:  # noqa: BLE001
+                problems.append(("trajectory", _err_text(err)))
+        if traj is not None:
+            problems += U.check_user_controller_section(config, system, traj)
+    elif cc.name not in CONTROLLERS:
+        problems.append(("controller.name", f"unknown controller {cc.name!r}; allowed: {', '.join(sorted(CONTROLLERS))} "
+                                            "(or your own law: module: path/to/file.py, name: TheClass)"))
     else:
         cls = CONTROLLERS[cc.name]
         allowed = [f.name for f in gain_fields(cls)]

@@ -134,17 +134,49 @@ def _format_pydantic(err: pydantic.ValidationError) -> list[tuple[str, str]]:
     return unique
 
 
-def load_config(path_or_dict, overrides=(), *, base_dir=None) -> ExperimentConfig:
+USER_SECTIONS = ("system", "controller", "trajectory")  # the sections that may name a ``module:`` file
+
+
+def resolve_modules(raw: dict, base: pathlib.Path) -> None:
+    """Make every section's relative ``module:`` path absolute against ``base``, in place."""
+    for section in USER_SECTIONS:
+        if isinstance(raw.get(section), dict) and raw[section].get("module"):
+            module = pathlib.Path(str(raw[section]["module"])).expanduser()
+            raw[section]["module"] = str(module if module.is_absolute() else (base / module).resolve())
+
+
+def _put_objects(raw: dict, controller, trajectory, source) -> None:
+    """A law / trajectory given as a Python object takes its section's ``name`` (its qualified
+    name, unless the config names it) in place of a ``module`` or a built-in."""
+    for section, obj in (("controller", controller), ("trajectory", trajectory)):
+        if obj is None:
+            continue
+        entry = raw.setdefault(section, {})
+        if not isinstance(entry, dict):
+            raise ConfigError([(section, f"is {entry!r}, not a section")], source)
+        if entry.get("module"):
+            raise ConfigError([(f"{section}.module", f"both a module file and a Python {section} object were "
+                                                     f"given; give one of them")], source)
+        if not isinstance(entry.get("name"), str) or not entry.get("name"):
+            entry["name"] = getattr(obj, "__qualname__", type(obj).__name__)
+
+
+def load_config(path_or_dict, overrides=(), *, base_dir=None, controller=None, trajectory=None) -> ExperimentConfig:
     """Read (safe YAML loader), override (``"a.b=value"``), validate and check a config.
 
     ``path_or_dict``: a YAML file path, a mapping, or an ``ExperimentConfig`` (re-checked with the
-    overrides applied). Relative ``system.module`` paths are resolved against the config file's
-    folder (``base_dir`` or the current directory for a mapping). Raises ``ConfigError``.
+    overrides applied). Relative ``module`` paths (``system``, ``controller``, ``trajectory``) are
+    resolved against the config file's folder (``base_dir`` or the current directory for a
+    mapping). ``controller`` / ``trajectory``: a class or factory (e.g. defined in a notebook cell)
+    used in place of that section's ``module`` file or built-in name; it is checked like a file's.
+    Raises ``ConfigError``.
     """
     source = None
     if isinstance(path_or_dict, ExperimentConfig):
         raw = path_or_dict.to_dict()
         base = pathlib.Path(base_dir or ".")
+        controller = controller if controller is not None else path_or_dict._controller_object
+        trajectory = trajectory if trajectory is not None else path_or_dict._trajectory_object
     elif isinstance(path_or_dict, dict):
         raw = copy.deepcopy(path_or_dict)
         base = pathlib.Path(base_dir or ".")
@@ -161,11 +193,11 @@ def load_config(path_or_dict, overrides=(), *, base_dir=None) -> ExperimentConfi
         raw = apply_overrides(raw, overrides)
     except ConfigError as err:
         raise ConfigError(err.problems, source) from None
-    if isinstance(raw.get("system"), dict) and raw["system"].get("module"):
-        module = pathlib.Path(str(raw["system"]["module"])).expanduser()
-        raw["system"]["module"] = str(module if module.is_absolute() else (base / module).resolve())
+    resolve_modules(raw, base)
+    _put_objects(raw, controller, trajectory, source)
     try:
         config = ExperimentConfig.model_validate(raw)
+        config._controller_object, config._trajectory_object = controller, trajectory
     except pydantic.ValidationError as err:
         problems = _format_pydantic(err)
         # report the remaining problems too: check the config without the offending keys
@@ -173,7 +205,9 @@ def load_config(path_or_dict, overrides=(), *, base_dir=None) -> ExperimentConfi
         for e in err.errors():
             _delete(pruned, [p for p in e["loc"] if isinstance(p, str) and not (p[:1].isupper() or "[" in p)])
         try:
-            rest = check_semantics(ExperimentConfig.model_validate(pruned))
+            pruned_config = ExperimentConfig.model_validate(pruned)
+            pruned_config._controller_object, pruned_config._trajectory_object = controller, trajectory
+            rest = check_semantics(pruned_config)
         except Exception:  # noqa: BLE001 (still broken: the first problems are enough)
             rest = []
         seen = {path for path, _ in problems}

@@ -20,6 +20,7 @@ from .._conditions import run_facts
 from .._registry import CONTROLLERS
 from .._simulate import STATUS_NAMES
 from .store import now, read_sessions, read_summary, summary_columns
+from .user_sections import is_user_controller, is_user_trajectory, source_of, user_code_record
 
 
 def git_commit() -> str | None:
@@ -88,7 +89,14 @@ def build_manifest(plan, table, chunk_stats: list, session: dict | None) -> dict
         counts_by_status={name: int((table["status"] == name).sum()) for name in STATUS_NAMES},
         success_fraction=float(table["success"].mean()),
         controller=dict(name=cfg.controller.name, cls=f"{cls.__module__}.{cls.__qualname__}",
-                        builtin=CONTROLLERS.get(cfg.controller.name) is cls and cls.__module__.startswith("clx.")),
+                        builtin=CONTROLLERS.get(cfg.controller.name) is cls and cls.__module__.startswith("clx."),
+                        module=cfg.controller.module,
+                        source=source_of(cfg, "controller") if is_user_controller(cfg) else None),
+        trajectory=dict(name=cfg.trajectory_spec()[0], builtin=not is_user_trajectory(cfg),
+                        module=cfg.trajectory.module, sampled=list(plan.trajectory_params),
+                        source=source_of(cfg, "trajectory") if is_user_trajectory(cfg) else None),
+        # the user's files that ran (path and sha256) or the Python objects given to clx.experiments.run
+        user_code=user_code_record(cfg),
         facts=grid_point_facts(plan),
         git_commit=git_commit(),
         versions=versions(),

@@ -39,7 +39,7 @@ def measure_sample(plan: Plan, inputs: dict) -> dict:
     gains = {**cfg.fixed_gains(), **{k: inputs[f"gain.{k}"] for k in plan.gain_names}}
     ctrl = plan.make_controller(gains)
     sol = simulate(
-        system, ctrl, plan.trajectory, plan.stack, q0=inputs["q0"], theta_hat0=inputs["theta_hat0"],
+        system, ctrl, plan.sample_trajectory(inputs), plan.stack, q0=inputs["q0"], theta_hat0=inputs["theta_hat0"],
         dq0=inputs["dq0"], t1=cfg.t1, ts=plan.ts, rtol=cfg.solver.rtol, atol=cfg.solver.atol,
         max_steps=cfg.solver.max_steps, divergence_bound=cfg.solver.divergence_bound,
     )

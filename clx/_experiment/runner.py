@@ -185,7 +185,8 @@ def _run_in_process(plan: Plan, todo, executor, session: dict, say, bar) -> None
 
 def run_experiment(config_or_path, out=None, *, overrides=(), progress=True, process_index: int = 0,
                    process_count: int = 1, executor=None, isolate: bool = False,
-                   chunk_timeout: float | None = None, stall_timeout: float = 60.0) -> pathlib.Path:
+                   chunk_timeout: float | None = None, stall_timeout: float = 60.0, controller=None,
+                   trajectory=None) -> pathlib.Path:
     """Run (or resume) an experiment into folder ``out`` and return the folder.
 
     ``config_or_path``: a YAML path, a mapping or an ``ExperimentConfig``; ``overrides``:
@@ -196,11 +197,19 @@ def run_experiment(config_or_path, out=None, *, overrides=(), progress=True, pro
     ``isolate=True`` (the CLI's default) computes the chunks in a spawned worker process watched
     by this one: a worker that uses no CPU for ``stall_timeout`` seconds (or, if given, spends
     more than ``chunk_timeout`` seconds on one chunk) is taken for an XLA:CPU hang and replaced
-    by a new worker that resumes (see ``_supervise``)."""
+    by a new worker that resumes (see ``_supervise``).
+
+    ``controller`` / ``trajectory``: a class or factory defined in Python (a notebook cell) that
+    takes the place of the config's controller / trajectory section (see ``load_config``); it
+    runs in this process (``isolate=False``: a spawned worker could not import it)."""
     prepare_jax()
     if not 0 <= process_index < process_count:
         raise ValueError(f"need 0 <= process_index < process_count, got {process_index}, {process_count}")
-    config = load_config(config_or_path, overrides)
+    if isolate and (controller is not None or trajectory is not None):
+        raise ValueError("a controller or trajectory given as a Python object runs in this process: use "
+                         "isolate=False (a spawned worker cannot import a class defined in a notebook), or put it "
+                         "in a file and name it in the config (module: my_law.py, name: MyLaw)")
+    config = load_config(config_or_path, overrides, controller=controller, trajectory=trajectory)
     out = pathlib.Path(out) if out is not None else default_out(config)
     plan = make_plan(config, out)
     prepare_folder(plan)

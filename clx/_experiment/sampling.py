@@ -23,6 +23,7 @@ from .._system import inertia_bounds
 from .sampled import Sampled
 from .jax_setup import enable_x64
 from .schema import ExperimentConfig
+from .user_sections import entry_shape
 
 # Columns of the summary table that a gain's column must not shadow (it is renamed gain_<name>).
 RESERVED_COLUMNS = ("e_final", "theta_tilde_final", "rate_e", "rate_theta", "rate_y", "certified_rate", "sample",
@@ -90,7 +91,10 @@ class Plan:
     trajectory and stack, the controller class, the save times, and how every input is sampled.
 
     ``inputs_spec``: input name -> (Sampled, entry shape, grid axis index or None); inputs are
-    ``q0, theta, theta_hat0, dq0`` and ``gain.<name>`` for the gains that vary per sample."""
+    ``q0, theta, theta_hat0, dq0``, ``gain.<name>`` for the gains that vary per sample and
+    ``trajectory.<name>`` for the trajectory parameters drawn per run (``trajectory_params``;
+    the batch builds the trajectory from ``trajectory_factory`` and ``trajectory_fixed`` with
+    them, inside the vmap, as it builds the controller from its sampled gains)."""
 
     config: ExperimentConfig
     out: pathlib.Path
@@ -104,6 +108,9 @@ class Plan:
     gain_names: list
     bounds_cache: dict = dataclasses.field(default_factory=dict)
     _random_jit: object = None
+    trajectory_params: list = dataclasses.field(default_factory=list)
+    trajectory_factory: object = None
+    trajectory_fixed: dict = dataclasses.field(default_factory=dict)
 
     # -- sizes
     @property
@@ -184,6 +191,13 @@ class Plan:
     def make_controller(self, gains: dict):
         return self.controller_cls(**self.controller_extra, **gains)
 
+    def sample_trajectory(self, inputs: dict):
+        """The trajectory of one sample: the nominal one, or built with its drawn parameters."""
+        if not self.trajectory_params:
+            return self.trajectory
+        drawn = {k: inputs[f"trajectory.{k}"] for k in self.trajectory_params}
+        return self.trajectory_factory(**self.trajectory_fixed, **drawn)
+
     def grid_point_gains(self, grid_index: int) -> dict:
         """The gains of grid point ``grid_index``: the fixed ones and the grid values there; a
         random gain enters at the low end of its support (what a gain condition must survive)."""
@@ -205,7 +219,7 @@ class Plan:
         for name, (s, shape, _) in self.inputs_spec.items():
             if name == "dq0" and not self.config.sampling.violate_assumption1:
                 continue
-            base = name[len("gain."):] if name.startswith("gain.") else name
+            base = name[len("gain."):] if name.startswith("gain.") else name.replace("trajectory.", "trajectory_", 1)
             if name.startswith("gain.") and base in RESERVED_COLUMNS:
                 base = f"gain_{base}"
             v = inputs[name]
@@ -217,10 +231,14 @@ class Plan:
         return cols
 
     def cache_key(self) -> tuple:
-        """What identifies the compiled batch function of this plan within a process."""
-        module = self.config.system.module
-        stamp = os.stat(module).st_mtime_ns if module and os.path.exists(module) else None
-        return (self.config.fingerprint(), stamp, bool(jax.config.jax_enable_x64))
+        """What identifies the compiled batch function of this plan within a process: the config,
+        its user files' versions and the identity of a law / trajectory given as a Python object."""
+        cfg = self.config
+        modules = [getattr(cfg, section).module for section in ("system", "controller", "trajectory")]
+        stamps = tuple(os.stat(m).st_mtime_ns if m and os.path.exists(m) else None for m in modules)
+        objects = (id(cfg._controller_object) if cfg._controller_object is not None else None,
+                   id(cfg._trajectory_object) if cfg._trajectory_object is not None else None)
+        return (cfg.fingerprint(), stamps, objects, bool(jax.config.jax_enable_x64))
 
 
 def make_plan(config: ExperimentConfig, out) -> Plan:
@@ -243,8 +261,18 @@ def make_plan(config: ExperimentConfig, out) -> Plan:
         axis = grid_axes.index(f"controller.gains.{name}") if s.is_grid else None
         spec[f"gain.{name}"] = (s, tuple(s.shape()), axis)
         gain_names.append(name)
+    trajectory = config.build_trajectory()
+    traj_fixed, traj_sampled = config.trajectory_params()
+    for name, s in traj_sampled.items():
+        spec[f"trajectory.{name}"] = (s, entry_shape(trajectory, name, s), None)
     return Plan(
-        config=config, out=pathlib.Path(out), system=system, trajectory=config.build_trajectory(),
+        config=config, out=pathlib.Path(out), system=system, trajectory=trajectory,
         stack=config.build_stack(), controller_cls=cls, controller_extra=extra,
         ts=np.linspace(0.0, config.t1, config.output.n_save), inputs_spec=spec, gain_names=gain_names,
+        trajectory_params=list(traj_sampled), trajectory_factory=config.trajectory_factory(),
+        trajectory_fixed=_float_lists(traj_fixed),
     )
+
+
+def _float_lists(params: dict) -> dict:
+    return {k: (np.asarray(v, float) if isinstance(v, (list, tuple)) else v) for k, v in params.items()}

@@ -14,10 +14,15 @@ Schema (defaults in brackets)::
     system:     {name: str, module: file.py, <overrides of the system, e.g. theta: [...]>}
                 name: a registered system (clx._registry.SYSTEMS), or with ``module`` the class /
                 factory defined in that Python file (path relative to the config file)
-    trajectory: {name: str, <its fields, e.g. amplitude: [...]>}   [the system's default]
-    controller: {name: str (clx._registry.CONTROLLERS), gains: {<gain>: value}}
+    trajectory: {name: str, module: file.py, <its fields, e.g. amplitude: [...]>}   [the system's default]
+                name: a registered trajectory, or with ``module`` the class / factory in that file;
+                a field given as a distribution ({uniform: [...]}, ...) is drawn per run
+    controller: {name: str (clx._registry.CONTROLLERS), module: file.py, gains: {<gain>: value}}
                 gain keys are the controller class's fields; a value is a number, a list
-                (vector gain), a list of lists (matrix gain), a distribution or a grid
+                (vector gain), a list of lists (matrix gain), a distribution or a grid; with
+                ``module``, ``name`` is the user's class / factory in that file (see
+                ``user_sections.py``; a Python object can take its place: ``load_config(...,
+                controller=MyLaw)``)
     stack:      {times: [t1, ..., tN] | {linspace: [start, stop, N]}, refresh: null | {period: T}}
     sampling:   q0 [0.0], theta ["nominal"], theta_hat0 [0.0], dq0 [0.0],
                 violate_assumption1: bool [false]  (needed to give a non-zero dq0)
@@ -42,11 +47,12 @@ from typing import Annotated, Any
 
 import numpy as np
 import yaml
-from pydantic import BaseModel, BeforeValidator, ConfigDict, Field
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, PrivateAttr
 
 from .._registry import CONTROLLERS, DEFAULT_TRAJECTORY, TRAJECTORIES, make_system
 from .._stack import Refresh, Stack
 from .sampled import Sampled, SampledGain, SampledInput, SampledParam, as_array, as_number, parse_sampled, plain_data
+from . import user_sections
 
 
 class _Strict(BaseModel):
@@ -68,6 +74,7 @@ class SystemConfig(BaseModel):
 class TrajectoryConfig(BaseModel):
     model_config = ConfigDict(extra="allow")
     name: str | None = None
+    module: str | None = None
 
     @property
     def overrides(self) -> dict:
@@ -76,6 +83,7 @@ class TrajectoryConfig(BaseModel):
 
 class ControllerConfig(_Strict):
     name: str
+    module: str | None = None
     gains: dict[str, SampledGain] = Field(default_factory=dict)
 
 
@@ -177,6 +185,9 @@ class ExperimentConfig(_Strict):
     solver: SolverConfig = Field(default_factory=SolverConfig)
     output: OutputConfig = Field(default_factory=OutputConfig)
     success: SuccessConfig = Field(default_factory=SuccessConfig)
+    # A law / trajectory given as a Python object (a notebook cell) instead of a file or a name.
+    _controller_object: Any = PrivateAttr(default=None)
+    _trajectory_object: Any = PrivateAttr(default=None)
 
     # ---- derived -------------------------------------------------------------------------
 
@@ -207,7 +218,7 @@ class ExperimentConfig(_Strict):
         return -(-self.n_total // self.resolved_chunk_size)
 
     def controller_class(self):
-        return CONTROLLERS[self.controller.name]
+        return user_sections.controller_factory(self)
 
     def build_system(self):
         return make_system(name=self.system.name, module=self.system.module, **_to_arrays(self.system.overrides))
@@ -218,9 +229,18 @@ class ExperimentConfig(_Strict):
         name, kwargs = DEFAULT_TRAJECTORY[self.system.name]
         return name, {**kwargs, **self.trajectory.overrides}
 
+    def trajectory_factory(self):
+        return user_sections.trajectory_factory(self, self.trajectory_spec()[0])
+
+    def trajectory_params(self) -> tuple[dict, dict[str, Sampled]]:
+        """The trajectory's ``(fixed parameters, parameters sampled per run)``."""
+        return user_sections.split_trajectory_params(self.trajectory_spec()[1])
+
     def build_trajectory(self):
-        name, kwargs = self.trajectory_spec()
-        return TRAJECTORIES[name](**_to_arrays(kwargs))
+        """The nominal trajectory (a sampled parameter at ``user_sections.representative``)."""
+        fixed, sampled = self.trajectory_params()
+        params = {**fixed, **{k: user_sections.representative(s) for k, s in sampled.items()}}
+        return self.trajectory_factory()(**_to_arrays(params))
 
     def build_stack(self):
         refresh = None if self.stack.refresh is None else Refresh(period=self.stack.refresh.period)
@@ -239,6 +259,10 @@ class ExperimentConfig(_Strict):
             d["stack"]["times"] = [float(t) for t in self.stack.times]
         name, kwargs = self.trajectory_spec()
         d["trajectory"] = {"name": name, **plain_data(kwargs)}
+        if self.trajectory.module is not None:
+            d["trajectory"]["module"] = self.trajectory.module
+        if d["controller"].get("module") is None:
+            d["controller"].pop("module", None)
         d["system"] = {k: v for k, v in d["system"].items() if v is not None}
         d["chunk_size"] = self.resolved_chunk_size
         try:
