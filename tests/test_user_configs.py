@@ -3,7 +3,8 @@ through ``clx validate`` / ``clx run`` / ``clx report`` like the built-ins.
 
 Compiled programs (3 samples per grid point, t1 = 1 s, 11 saves, 4-point stack): the built-in
 ``no_cl``; the user's ``SigmaMod`` over a sigma grid; ``no_cl`` on a user trajectory from a file;
-``SigmaMod`` given as a Python object with sigma drawn per run. Everything else only traces.
+``SigmaMod`` given as a Python object with sigma drawn per run (the last two marked slow).
+Everything else only traces.
 """
 
 import json
@@ -194,6 +195,7 @@ def test_the_report_labels_the_user_law(sigma_grid):
     assert "| user-configs | user law: SigmaMod from sigma_mod.py | fixed |" in text
 
 
+@pytest.mark.slow
 def test_user_trajectory_equal_to_sinusoid_ramp_gives_the_same_table(folder, no_cl_table):
     traj = {"module": "my_traj.py", "name": "MyRamp", "amplitude": [0.7, 1.2]}
     out = folder / "runs" / "traj"
@@ -204,6 +206,7 @@ def test_user_trajectory_equal_to_sinusoid_ramp_gives_the_same_table(folder, no_
     assert manifest["user_code"]["trajectory"]["path"] == str((folder / "my_traj.py").resolve())
 
 
+@pytest.mark.slow
 def test_notebook_form_with_a_gain_sampled_per_row(folder, tmp_path):
     namespace = {"__name__": "__main__"}
     exec(compile((EXAMPLES / "sigma_mod.py").read_text(), "<cell>", "exec"), namespace)  # a law defined in a cell
