@@ -40,7 +40,23 @@ def header(rep: Writer):
                      fmt(f.t1), dev, fmt(rt, ".0f"), (m.get("git_commit") or "-")[:8]])
     rep.w("## Results folders", "", md_table(["folder", "experiment", "label", "controller", "runs", "seed", "t1 (s)",
                                               "backend", "run s", "commit"], rows), "")
+    user_laws(rep)
     rep.summary_at = len(rep.lines)
+
+
+def user_laws(rep: Writer):
+    """One line per folder of a user's law: which claim it is judged against (its own ``theorem``)."""
+    lines = []
+    for f in rep.folders:
+        if not f.controller.startswith("user law: "):
+            continue
+        claim = f.theorem
+        how = (f"judged against its own `theorem = {claim!r}`" if claim is not None else
+               "declares no theorem (`theorem = None`): reported with the baselines, without a theorem verdict")
+        lines.append(f"- `{f.label}` ({f.controller}): {how}.")
+    if lines:
+        rep.w("User laws (written against `clx.controllers.AbstractController`, loaded from the user's code):", "",
+              *lines, "")
 
 
 def _rates_figure(rep: Writer, folders, name: str, title: str) -> str:

@@ -193,6 +193,7 @@ def test_the_report_labels_the_user_law(sigma_grid):
     assert "user law: SigmaMod from sigma_mod.py" in text
     # theorem = None: a baseline row, no verdict on a theorem drawn from this folder
     assert "| user-configs | user law: SigmaMod from sigma_mod.py | fixed |" in text
+    assert "(user law: SigmaMod from sigma_mod.py): declares no theorem" in text
 
 
 @pytest.mark.slow
@@ -224,6 +225,10 @@ def test_notebook_form_with_a_gain_sampled_per_row(folder, tmp_path):
     manifest = json.loads((out / "manifest.json").read_text())
     assert manifest["controller"]["builtin"] is False and manifest["user_code"]["controller"]["python_object"]
     assert manifest["controller"]["name"] == "SigmaMod"
+    assert ex.load(out).config.controller.name == "SigmaMod"  # read as recorded (the object is not in the file)
+    # resuming the folder with the same object computes nothing and keeps the table
+    again = ex.run(out / "config.yaml", out, controller=law, progress=False)
+    pd.testing.assert_frame_equal(pd.read_parquet(again / "summary.parquet"), table)
 
 
 # ---- refusals: only traced (jax.eval_shape), nothing compiled ----------------------------------

@@ -10,8 +10,10 @@ import pathlib
 import numpy as np
 import pandas as pd
 import xarray as xr
+import yaml
 
 from .._plots import write_plots
+from .errors import ConfigError
 from .histograms import QUANTILES, SIGNALS, histogram_quantiles
 from .loading import load_config
 from .manifest import build_manifest
@@ -144,6 +146,18 @@ def load(folder) -> Results:
                                     "finishes and merges a partial one)")
     with xr.open_dataset(folder / "timeseries.nc", engine="h5netcdf") as ds:
         timeseries = ds.load()
+    manifest = json.loads((folder / "manifest.json").read_text())
     return Results(path=folder, table=read_summary(folder, columns=None), timeseries=timeseries,
-                   manifest=json.loads((folder / "manifest.json").read_text()),
-                   config=load_config(folder / "config.yaml"))
+                   manifest=manifest, config=_recorded_config(folder, manifest))
+
+
+def _recorded_config(folder: pathlib.Path, manifest: dict) -> ExperimentConfig:
+    """The folder's resolved config, checked; one whose law or trajectory was a Python object
+    (``clx.experiments.run(..., controller=MyLaw)``) cannot be checked without that object, so
+    it is read as recorded."""
+    try:
+        return load_config(folder / "config.yaml")
+    except ConfigError:
+        if not any(rec.get("python_object") for rec in (manifest.get("user_code") or {}).values()):
+            raise
+        return ExperimentConfig.model_validate(yaml.safe_load((folder / "config.yaml").read_text()))

@@ -289,7 +289,7 @@ def _to_arrays(kwargs: dict) -> dict:
 def _default_gains(cls) -> dict:
     out = {}
     for f in gain_fields(cls):
-        if f.default is not dataclasses.MISSING:
+        if f.default is not dataclasses.MISSING and np.asarray(f.default).dtype.kind in "biuf":  # numbers only
             out[f.name] = plain_data(np.asarray(f.default).tolist())
     return out
 
