@@ -306,3 +306,21 @@ def test_the_examples_validate():
     for name in ("sigma_mod", "memory_cl"):
         r = CliRunner().invoke(main, ["validate", str(EXAMPLES / f"{name}.yaml")])
         assert r.exit_code == 0, r.output
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["sigma_mod", "memory_cl"])
+def test_the_examples_run_and_report_at_small_sizes(name, tmp_path):
+    out = tmp_path / name
+    small = ["n_samples=2", "t1=1.0", "output.n_save=11", "stack.times={linspace: [0.2, 0.8, 4]}", "chunk_size=6"]
+    args = ["run", str(EXAMPLES / f"{name}.yaml"), "--out", str(out), "--no-progress", "--in-process"]
+    r = CliRunner().invoke(main, args + [a for s in small for a in ("--set", s)])
+    assert r.exit_code == 0, r.output + repr(r.exception)
+    r = CliRunner().invoke(main, ["report", str(out)])
+    assert r.exit_code == 0, r.output
+    law = {"sigma_mod": "SigmaMod", "memory_cl": "MemoryCL"}[name]
+    assert f"user law: {law} from {name}.py" in (out / "report.md").read_text()
+    table = pd.read_parquet(out / "summary.parquet")
+    assert (table["status"] == "ok").all()
+    if name == "memory_cl":  # phases and the forgetting rate drawn per run
+        assert table["trajectory_phase_0_0"].nunique() == 2 and table["forgetting"].nunique() == 2
