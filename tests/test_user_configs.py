@@ -34,8 +34,9 @@ BASE = {
     "output": {"n_save": 11, "n_trajectories": 2, "plots": False},
 }
 # Same law, same inputs: the two routes differ only in how XLA fuses the arithmetic (and the
-# trajectory's sine: clx's polynomial vs jnp.sin), measured ~1e-13; the adaptive step control
-# would amplify any real difference in the law far beyond this.
+# trajectory's sine: clx's polynomial vs jnp.sin). Measured: <= 2e-13 relative for sigma = 0 vs
+# no_cl; 3e-10 relative (4e-16 absolute, on a lambda_min_stack of 1e-6) for the user trajectory.
+# The adaptive step control would amplify any real difference in the law far beyond this.
 RTOL, ATOL = 1e-8, 1e-10
 SKIP = {"sample", "grid_point", "sigma", "gain_sigma"}
 
