@@ -108,13 +108,15 @@ def representative(s: Sampled) -> np.ndarray:
 def entry_shape(trajectory, name: str, s: Sampled) -> tuple[int, ...]:
     """Shape of one draw of a sampled trajectory parameter: the shape the nominal trajectory
     stores for it (``MultiSine.phase``: ``(n, K)``, drawn entry by entry), else its own shape."""
+    own = tuple(s.shape())
     stored = getattr(trajectory, name, None)
-    shape = tuple(np.shape(stored)) if stored is not None and hasattr(stored, "shape") else tuple(s.shape())
+    if stored is None or not hasattr(stored, "shape"):
+        return own
     try:
-        np.broadcast_shapes(tuple(s.shape()), shape)
+        fits = np.broadcast_shapes(own, tuple(stored.shape)) == tuple(stored.shape)
     except ValueError:
-        return tuple(s.shape())
-    return shape if np.broadcast_shapes(tuple(s.shape()), shape) == shape else tuple(s.shape())
+        fits = False
+    return tuple(stored.shape) if fits else own
 
 
 # ---- checks ------------------------------------------------------------------------------------
