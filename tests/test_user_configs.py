@@ -99,6 +99,7 @@ BAD_LAWS = {  # class name -> (base, uses_velocity, tau expression)
     "NotALaw": ("eqx.Module", "True", "tau"),
     "WrongTau": (CONTROLLER, "True", "jnp.concatenate([tau, tau])"),
     "ReadsVelocity": (CONTROLLER, "False", "tau"),
+    "ClaimsThm1": (CONTROLLER, "True", "tau"),
 }
 
 
@@ -135,7 +136,9 @@ def folder(tmp_path_factory):
     root = tmp_path_factory.mktemp("user_configs")
     shutil.copy(EXAMPLES / "sigma_mod.py", root / "sigma_mod.py")
     (root / "my_traj.py").write_text(TRAJ_FILE)
-    (root / "laws.py").write_text("".join(LAW.format(name=k, base=b, velocity=v, tau=t) for k, (b, v, t) in BAD_LAWS.items()))
+    text = "".join(LAW.format(name=k, base=b, velocity=v, tau=t) for k, (b, v, t) in BAD_LAWS.items())
+    marker = "class ClaimsThm1(clx.controllers.AbstractController):\n"
+    (root / "laws.py").write_text(text.replace(marker, marker + '    theorem: ClassVar[str] = "thm1"\n'))
     return root
 
 
@@ -257,6 +260,7 @@ def test_validate_accepts_the_good_law(folder):
     (_law("WrongTau"), "controller.module", ["laws.py:WrongTau", "control returns tau of shape (4,), expected (2,)"]),
     (_law("ReadsVelocity"), "controller.module", ["laws.py:ReadsVelocity", "control reads Measurement.dq",
                                                   "uses_velocity = False"]),
+    (_law("ClaimsThm1"), "controller.module", ["laws.py:ClaimsThm1", "theorem = 'thm1'", "AttributeError", "has no attribute"]),
     (_law("GoodLaw", kk=1.0), "controller.gains.kk", ["laws.py:GoodLaw", "unknown gain", "alpha, beta, gamma, k, k_theta"]),
     (_law("GoodLaw", k={"grid": [1.0, [1.0, 2.0, 3.0]]}), "controller.gains.k", ["same shape"]),
 ])

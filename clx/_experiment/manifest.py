@@ -90,8 +90,8 @@ def build_manifest(plan, table, chunk_stats: list, session: dict | None) -> dict
         success_fraction=float(table["success"].mean()),
         controller=dict(name=cfg.controller.name, cls=f"{cls.__module__}.{cls.__qualname__}",
                         builtin=CONTROLLERS.get(cfg.controller.name) is cls and cls.__module__.startswith("clx."),
-                        module=cfg.controller.module,
-                        source=source_of(cfg, "controller") if is_user_controller(cfg) else None),
+                        **(dict(module=cfg.controller.module, source=source_of(cfg, "controller"))
+                           if is_user_controller(cfg) else {})),
         trajectory=dict(name=cfg.trajectory_spec()[0], builtin=not is_user_trajectory(cfg),
                         module=cfg.trajectory.module, sampled=list(plan.trajectory_params),
                         source=source_of(cfg, "trajectory") if is_user_trajectory(cfg) else None),

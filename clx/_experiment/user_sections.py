@@ -181,7 +181,29 @@ def check_user_controller_section(config, system, trajectory) -> list[tuple[str,
         check_user_controller(factory, low, system, trajectory, sampled=varying, source=source)
     except UserCodeError as err:
         problems.append((f"{section}.module", str(err)))
+        return problems
+    problems += _check_theorem(factory, {**inject, **low}, source)
     return problems
+
+
+def _check_theorem(factory, gains: dict, source: str) -> list[tuple[str, str]]:
+    """A law that declares one of the paper's theorems is judged by that theorem's gain
+    conditions, read from its fields: refuse it now if they cannot be read (not after the run)."""
+    from .._conditions import theorem_conditions
+
+    law = factory(**gains)
+    theorem = getattr(law, "theorem", None)
+    if theorem is None:
+        return []
+    if theorem not in ("thm1", "thm2", "thm3"):
+        return [("controller.module", f"{source}: theorem = {theorem!r}; allowed: 'thm1', 'thm2', 'thm3' or None")]
+    try:
+        theorem_conditions(law, lambda_min=1.0, lambda_d=1.0, stack_size=1, m1=1.0, z_bound=1.0)
+    except Exception as err:  # noqa: BLE001
+        return [("controller.module", f"{source}: declares theorem = {theorem!r}, whose gain conditions read the "
+                                      f"law's fields, but {type(err).__name__}: {err} (give the law that theorem's "
+                                      "gains, or set theorem = None)")]
+    return []
 
 
 def _arrays(params: dict) -> dict:
