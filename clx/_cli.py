@@ -66,7 +66,8 @@ def validate(config, overrides, accuracy, confidence):
         _fail(err)
     grid = f" ({cfg.n_grid} grid points x {cfg.n_samples})" if cfg.n_grid > 1 else ""
     click.echo(f"ok: {cfg.name}: {cfg.n_total} samples{grid}, {cfg.n_chunks} chunks of {cfg.resolved_chunk_size}, "
-               f"controller {cfg.controller.name}, t1 = {cfg.t1} s")
+               f"controller {cfg.controller.name}{' (user law from ' + cfg.controller.module + ')' if cfg.controller.module else ''}"
+               f", t1 = {cfg.t1} s")
     if cfg.n_samples_request is not None:
         click.echo("n_samples: " + sample_size_text(cfg.n_samples_request.accuracy, cfg.n_samples_request.confidence))
     if (accuracy is None) != (confidence is None):
