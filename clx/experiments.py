@@ -15,7 +15,6 @@ measurement, ``shard_batch`` / ``sharded_vmap`` split a batch over a host's devi
 """
 
 from ._cache import cache_dir as cache_dir, enable_compilation_cache as enable_compilation_cache
-from ._experiment.distributed import run_distributed as run_distributed
 from ._experiment.errors import ConfigError as ConfigError
 from ._experiment.histograms import histogram_quantiles as histogram_quantiles
 from ._experiment.jax_setup import configure_xla_cpu as configure_xla_cpu

@@ -7,7 +7,7 @@
     store                                      chunk files, atomic writes, summary table, sessions
     manifest -> merge                          provenance + run facts; the merged folder, ``load``
     runner                                     run_experiment, resume, run_chunk, the watched worker
-    distributed                                processes / hosts sharing an experiment (jax.distributed)
+    (scale-out across processes and hosts: clx/_cluster.py, Dask)
 
 The public names are re-exported by ``clx.experiments``.
 """

@@ -1,6 +1,6 @@
 """The one home of clx's jax set-up: float64, and the XLA:CPU flag that keeps big batches from
 hanging. ``configure_xla_cpu`` must run before jax's backend starts (the CLI, the runner and the
-distributed launcher call it first); ``enable_x64`` before arrays are made."""
+Dask workers call it first); ``enable_x64`` before arrays are made."""
 
 from __future__ import annotations
 
