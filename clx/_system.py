@@ -127,6 +127,69 @@ def _joint_samples(system: AbstractSystem, num: int, seed: int) -> np.ndarray:
     return np.concatenate([corners, lo + (hi - lo) * rng.random((num, n))])
 
 
+def inertia_basis(system: AbstractSystem, qs) -> tuple[np.ndarray, np.ndarray]:
+    """``M(q; theta) = B0(q) + sum_k theta_k B_k(q)`` at the configurations ``qs`` (linear in theta):
+    ``B0 = M(q; 0)`` (zero for a linear ``M``) and ``B_k = M(q; e_k) - B0``, with identical
+    configurations' bases merged exactly. Returns ``(B0, B)`` of shapes (U, n, n), (U, p, n, n),
+    U <= len(qs) distinct bases (for the planar 2-link arm ``M`` depends on ``q2`` alone)."""
+    p = system.p
+    thetas = jnp.concatenate([jnp.zeros((1, p)), jnp.eye(p)]).astype(jnp.asarray(system.theta).dtype)
+
+    def at(theta):
+        sys_ = eqx.tree_at(lambda s: s.theta, system, theta)
+        return jax.vmap(sys_.M)(qs)  # (Q, n, n)
+
+    Ms = np.asarray(jax.jit(jax.vmap(at))(thetas))  # (1 + p, Q, n, n)
+    rows = np.moveaxis(Ms, 1, 0).reshape(Ms.shape[1], -1)  # (Q, (1 + p) n n)
+    rows = np.unique(rows, axis=0)
+    n = system.n
+    stacked = rows.reshape(-1, 1 + p, n, n)
+    return stacked[:, 0], stacked[:, 1:] - stacked[:, :1]
+
+
+_BASES: dict = {}  # (system structure, num, seed) -> inertia_basis, a few per process
+
+
+def _basis_key(system: AbstractSystem, num: int, seed: int):
+    try:
+        leaves, treedef = jax.tree_util.tree_flatten(eqx.tree_at(lambda s: s.theta, system, replace=None),
+                                                     is_leaf=lambda x: x is None)
+        parts = tuple(np.asarray(x).tobytes() if isinstance(x, (np.ndarray, jax.Array)) else x for x in leaves)
+        key = (treedef, parts, int(num), int(seed))
+        hash(key)
+        return key
+    except Exception:  # noqa: BLE001 (an unhashable static field: no caching)
+        return None
+
+
+def _cached_basis(system: AbstractSystem, num: int, seed: int):
+    key = _basis_key(system, num, seed)
+    if key is not None and key in _BASES:
+        return _BASES[key]
+    basis = inertia_basis(system, jnp.asarray(_joint_samples(system, num, seed)))
+    if key is not None:
+        while len(_BASES) >= 8:
+            _BASES.pop(next(iter(_BASES)))
+        _BASES[key] = basis
+    return basis
+
+
+def _extreme_eigenvalues(Ms: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Smallest and largest eigenvalue of each matrix in ``Ms`` (..., n, n), symmetrised first like
+    ``jnp.linalg.eigvalsh``; closed form for n = 1, 2."""
+    n = Ms.shape[-1]
+    Ms = 0.5 * (Ms + np.swapaxes(Ms, -1, -2))
+    if n == 1:
+        return Ms[..., 0, 0], Ms[..., 0, 0]
+    if n == 2:
+        a, b, d = Ms[..., 0, 0], Ms[..., 1, 0], Ms[..., 1, 1]
+        mean, half_gap = 0.5 * (a + d), 0.5 * (a - d)
+        radius = np.hypot(half_gap, b)
+        return mean - radius, mean + radius
+    eig = np.linalg.eigvalsh(Ms)
+    return eig[..., 0], eig[..., -1]
+
+
 def inertia_bounds(system: AbstractSystem, num: int = 66049, seed: int = 0, thetas=None):
     """Property 1's ``m1, m2``: extreme eigenvalues of ``M(q)`` over the joint range.
 
@@ -135,16 +198,21 @@ def inertia_bounds(system: AbstractSystem, num: int = 66049, seed: int = 0, thet
     returned. A sampled minimum can only over-estimate the true ``m1``; for the built-in
     two-link arm ``M`` depends on ``q2`` alone and the grid resolves it.
     With ``thetas`` (S, p), returns arrays ``(m1, m2)`` of shape (S,), one per parameter vector.
+
+    ``M`` is linear in ``theta``: its basis at the configurations is computed once per system
+    structure (``inertia_basis``, cached), then each ``theta`` costs one combination and the
+    eigenvalues of the distinct matrices (closed form for n = 2).
     """
-    qs = jnp.asarray(_joint_samples(system, num, seed))
-
-    def extremes(theta):
-        sys_ = eqx.tree_at(lambda s: s.theta, system, theta)
-        eig = jax.vmap(lambda q: jnp.linalg.eigvalsh(sys_.M(q)))(qs)
-        return eig[:, 0].min(), eig[:, -1].max()
-
-    if thetas is None:
-        m1, m2 = jax.jit(extremes)(system.theta)
-        return float(m1), float(m2)
-    m1, m2 = jax.jit(jax.vmap(extremes))(jnp.asarray(thetas))
-    return np.asarray(m1), np.asarray(m2)
+    B0, B = _cached_basis(system, num, seed)
+    single = thetas is None
+    th = np.asarray(system.theta if single else thetas, float).reshape(-1, system.p)
+    m1, m2 = np.empty(len(th)), np.empty(len(th))
+    block = max(1, 2**22 // max(1, B.shape[0] * B.shape[2] ** 2))  # memory: block * U * n^2 floats
+    for start in range(0, len(th), block):
+        part = th[start : start + block]
+        Ms = B0[None] + np.einsum("sk,ukij->suij", part, B)
+        lo, hi = _extreme_eigenvalues(Ms)
+        m1[start : start + block], m2[start : start + block] = lo.min(axis=1), hi.max(axis=1)
+    if single:
+        return float(m1[0]), float(m2[0])
+    return m1, m2

@@ -5,10 +5,14 @@ from __future__ import annotations
 
 import dataclasses
 import inspect
+import math
+import warnings
 
 import numpy as np
 
 from .._registry import CONTROLLERS, DEFAULT_TRAJECTORY, SYSTEMS, TRAJECTORIES, load_from_file
+from .errors import ConfigWarning
+from .plants import check_plants
 from .sampled import can_be_nonzero
 from .schema import ExperimentConfig, gain_fields
 
@@ -58,6 +62,7 @@ def check_semantics(config: ExperimentConfig) -> list[tuple[str, str]]:
             if key not in accepted:
                 problems.append((f"system.{key}", f"unknown key for system {sc.name!r}; allowed: "
                                                   f"{', '.join(['module', 'name'] + sorted(accepted))}"))
+    problems += nonfinite_values(sc.overrides, "system") + nonfinite_values(config.trajectory.overrides, "trajectory")
     if problems:
         return problems
     try:
@@ -66,6 +71,7 @@ def check_semantics(config: ExperimentConfig) -> list[tuple[str, str]]:
         problems.append(("system", _err_text(err)))
         return problems
     n, p = system.n, system.p
+    problems += size_limits(config)
 
     # --- trajectory
     tc = config.trajectory
@@ -125,6 +131,8 @@ def check_semantics(config: ExperimentConfig) -> list[tuple[str, str]]:
         problems.append(("stack.refresh.period" if config.stack.refresh is not None else "stack", _err_text(err)))
     if times[0] >= config.t1:
         problems.append(("stack.times", f"no recording instant before t1={config.t1} (the first is {times[0]})"))
+    else:
+        warn_stack(times, config.t1, n, p)
 
     # --- sampling
     dims = {"q0": n, "dq0": n, "theta": p, "theta_hat0": p}
@@ -140,8 +148,63 @@ def check_semantics(config: ExperimentConfig) -> list[tuple[str, str]]:
     if config.sampling.violate_assumption1 and not can_be_nonzero(config.sampling.dq0):
         problems.append(("sampling.violate_assumption1", "is true but sampling.dq0 is zero: give the dq0 to apply"))
 
+    if not any(path.startswith(("sampling.theta", "system")) for path, _ in problems):
+        problems += check_plants(system, config.sampling.theta)
+
     # --- output
     lo, hi = config.output.hist_range
     if not lo < hi:
         problems.append(("output.hist_range", f"impossible range [{lo}, {hi}]: need low < high (log10 units)"))
     return problems
+
+
+MAX_CHUNKS = 1_000_000  # files per results folder: 3 per chunk
+MAX_SAMPLES = 2**62  # sample indices are int64
+
+
+def size_limits(config: ExperimentConfig) -> list[tuple[str, str]]:
+    """Counts beyond what a results folder holds (the disk needed is checked against the free
+    space when the folder is prepared, ``store.prepare_folder``)."""
+    total = config.n_grid * config.n_samples
+    if total > MAX_SAMPLES:
+        return [("n_samples", f"{config.n_samples} samples x {config.n_grid} grid points = {total:.3g} samples; "
+                              f"at most 2^62 = {MAX_SAMPLES:.3g} (int64 sample indices)")]
+    size = config.resolved_chunk_size
+    chunks = -(-total // size)
+    if chunks > MAX_CHUNKS:
+        return [("n_samples", f"{total} samples in chunks of {size} make {chunks} chunks; at most {MAX_CHUNKS} "
+                              f"(3 files each): raise chunk_size to at least {-(-total // MAX_CHUNKS)} or lower "
+                              "n_samples")]
+    return []
+
+
+def nonfinite_values(tree, prefix: str) -> list[tuple[str, str]]:
+    """The numbers in ``tree`` (overrides of a section) that are inf or nan."""
+    out = []
+    items = tree.items() if isinstance(tree, dict) else enumerate(tree) if isinstance(tree, (list, tuple)) else ()
+    for key, value in items:
+        path = f"{prefix}.{key}"
+        if isinstance(value, float) and not math.isfinite(value):
+            out.append((path, f"must be finite, got {value!r}"))
+        elif isinstance(value, (dict, list, tuple)):
+            found = nonfinite_values(value, path)
+            if found and isinstance(tree, dict):
+                out.append((path, f"must be finite, got {value!r}"))
+            elif found:
+                return found
+    return out
+
+
+def warn_stack(times: np.ndarray, t1: float, n: int, p: int) -> None:
+    """Warn when stack instants fall after ``t1`` (never recorded), and when the recorded ones
+    give fewer regressor rows (n per instant) than parameters: lambda_min_stack is then 0."""
+    late = times[times > t1]
+    recorded = int(np.sum(times <= t1))
+    if late.size:
+        warnings.warn(f"stack.times: {late.size} of {times.size} instants are after t1 = {t1} and are never recorded "
+                      f"(first: {late[0]:.4g}); the stack measures only the {recorded} before t1", ConfigWarning,
+                      stacklevel=3)
+    if recorded * n < p:
+        warnings.warn(f"stack.times: the {recorded} instants recorded before t1 = {t1} give {recorded * n} regressor "
+                      f"rows (n = {n} each) for p = {p} parameters: the stack is rank-deficient and lambda_min_stack "
+                      "is 0 by construction; add instants before t1", ConfigWarning, stacklevel=3)

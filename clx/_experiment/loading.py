@@ -6,8 +6,10 @@ from __future__ import annotations
 import copy
 import inspect
 import pathlib
+import re
 import types
 import typing
+import warnings
 from typing import Annotated, Any
 
 import pydantic
@@ -36,6 +38,10 @@ def _construct_mapping(loader, node, deep=False):
 
 
 _UniqueKeyLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _construct_mapping)
+# YAML 1.1 (PyYAML) reads 1e12 and 1e-6, without a dot, as strings; YAML 1.2 and every user read
+# them as numbers: so does clx.
+_UniqueKeyLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:float", re.compile(r"^[-+]?[0-9][0-9_]*(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"), list("-+0123456789"))
 
 
 def read_yaml(text: str, source: str = "<string>"):
@@ -124,6 +130,9 @@ def _format_pydantic(err: pydantic.ValidationError) -> list[tuple[str, str]]:
             msg = "required key is missing"
         elif kind not in ("value_error", "assertion_error"):
             msg = f"{msg} (got {e.get('input')!r})"
+        for repeat in (f"{path}: ", f"{path} "):  # "stack.times: stack.times must ..." says the path once
+            if path and msg.startswith(repeat):
+                msg = msg[len(repeat):]
         problems.append((path, msg))
     # a union (stack.times) reports each member's failure; keep one message per path and kind
     seen, unique = set(), []
@@ -172,8 +181,12 @@ def load_config(path_or_dict, overrides=(), *, base_dir=None) -> ExperimentConfi
         pruned = copy.deepcopy(raw)
         for e in err.errors():
             _delete(pruned, [p for p in e["loc"] if isinstance(p, str) and not (p[:1].isupper() or "[" in p)])
+        for key, stand_in in _STAND_INS.items():  # so that the other keys can be checked
+            pruned.setdefault(key, stand_in)
         try:
-            rest = check_semantics(ExperimentConfig.model_validate(pruned))
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                rest = check_semantics(ExperimentConfig.model_validate(pruned))
         except Exception:  # noqa: BLE001 (still broken: the first problems are enough)
             rest = []
         seen = {path for path, _ in problems}
@@ -183,6 +196,10 @@ def load_config(path_or_dict, overrides=(), *, base_dir=None) -> ExperimentConfi
     if problems:
         raise ConfigError(problems, source)
     return config
+
+
+# Stand-ins for refused required scalars, used only to check the rest of a refused config.
+_STAND_INS = {"name": "x", "n_samples": 1, "t1": 1e300}
 
 
 def _delete(raw: dict, path: list[str]) -> None:

@@ -16,7 +16,7 @@ from .histograms import QUANTILES, SIGNALS, histogram_quantiles
 from .loading import load_config
 from .manifest import build_manifest
 from .schema import ExperimentConfig
-from .store import atomic_write, atomic_write_text, chunk_done, chunk_path, read_summary, remove_stale_temporaries, write_summary
+from .store import atomic_write, atomic_write_text, chunk_path, done_chunks, read_summary, remove_stale_temporaries, write_summary
 
 
 def _summed_histograms(plan):
@@ -96,7 +96,8 @@ def merge_results(plan, session: dict | None = None) -> pathlib.Path:
     missing or inconsistent. Streams the chunks: memory is one chunk plus the histograms and a few
     summary columns."""
     cfg, out = plan.config, pathlib.Path(plan.out)
-    missing = [c for c in range(plan.n_chunks) if not chunk_done(out, c)]
+    done = done_chunks(out)
+    missing = [c for c in range(plan.n_chunks) if c not in done]
     if missing:
         raise RuntimeError(f"cannot merge {out}: chunks {missing[:10]}{'...' if len(missing) > 10 else ''} are missing")
     write_summary(out, plan.n_chunks, plan.n_total)

@@ -18,9 +18,11 @@ import queue as queue_mod
 import sys
 import time
 import traceback
+import warnings
 
 from tqdm.auto import tqdm
 
+from .guard import die_with_parent, folder_lock
 from .jax_setup import prepare_jax
 from .loading import load_config
 from .manifest import peak_rss_mb
@@ -28,7 +30,8 @@ from .measure import compile_batch, measure_chunk
 from .merge import merge_results
 from .sampling import Plan, make_plan
 from .schema import ExperimentConfig
-from .store import chunk_done, now, pending_chunks, prepare_folder, write_chunk, write_session
+from .store import (chunk_path, discard_chunk, done_chunks, now, pending_chunks, prepare_folder, verify_chunk,
+                    write_chunk, write_session)
 
 
 def run_chunk(plan: Plan, c: int, *, executor=None) -> dict:
@@ -51,11 +54,17 @@ def default_out(config: ExperimentConfig) -> pathlib.Path:
     return pathlib.Path("runs") / f"{config.name}-{stamp}"
 
 
-def _worker_main(config_dict, out, process_index, process_count, queue):
-    """Body of the supervised worker process: compile, run the pending chunks, report each."""
+def _worker_main(config_dict, out, process_index, process_count, queue, parent_pid=None):
+    """Body of the supervised worker process: compile, run the pending chunks, report each. It
+    dies with its parent (``guard.die_with_parent``)."""
+    if parent_pid is not None:
+        die_with_parent(parent_pid)
     try:
         prepare_jax()
-        plan = make_plan(load_config(config_dict), out)
+        with warnings.catch_warnings():  # the parent already said them
+            warnings.simplefilter("ignore")
+            config = load_config(config_dict)
+        plan = make_plan(config, out)
         todo = pending_chunks(plan, process_index, process_count)
         queue.put(("compiled", compile_batch(plan).compile_time_s))
         hang = os.environ.get("CLX_FAULT_HANG_ONCE")  # fault injection for the tests: "<chunk>:<marker file>"
@@ -106,7 +115,7 @@ def _supervise(plan: Plan, process_index, process_count, *, say, bar, chunk_time
     config_dict = plan.config.to_dict()
     while pending_chunks(plan, process_index, process_count):
         q = ctx.Queue()
-        proc = ctx.Process(target=_worker_main, args=(config_dict, str(plan.out), process_index, process_count, q),
+        proc = ctx.Process(target=_worker_main, args=(config_dict, str(plan.out), process_index, process_count, q, os.getpid()),
                            daemon=True)
         proc.start()
         current, deadline = "start-up", None
@@ -120,7 +129,7 @@ def _supervise(plan: Plan, process_index, process_count, *, say, bar, chunk_time
                         totals["restarts"] += 1
                         if totals["restarts"] > max_restarts:
                             give_up(f"the worker died (exit code {proc.exitcode}) at chunk {current}")
-                        say(f"\nclx: the worker died (exit code {proc.exitcode}) at chunk {current}; restarting it")
+                        say(f"clx: the worker died (exit code {proc.exitcode}) at chunk {current}; restarting it")
                         break
                     t = time.monotonic()
                     cpu = _cpu_seconds(proc)
@@ -133,7 +142,7 @@ def _supervise(plan: Plan, process_index, process_count, *, say, bar, chunk_time
                         totals["hung_chunks"].append(current)
                         why = (f"used no CPU for {stall_timeout:.0f} s" if stalled
                                else f"ran past its {chunk_timeout * scale:.0f} s limit")
-                        say(f"\nclx: the worker {why} at chunk {current} (XLA:CPU hang); restarting it, it resumes "
+                        say(f"clx: the worker {why} at chunk {current} (XLA:CPU hang); restarting it, it resumes "
                             "from the saved chunks")
                         proc.kill()
                         proc.join()
@@ -145,6 +154,7 @@ def _supervise(plan: Plan, process_index, process_count, *, say, bar, chunk_time
                 if kind == "compiled":
                     totals["compile_time_s"] += value
                     say(f"clx: worker compiled the batched run in {value:.1f} s")
+                    _restart_rate(bar)
                 elif kind == "begin":
                     current = value
                     bar.set_postfix_str(f"chunk {value}")
@@ -168,12 +178,47 @@ def _supervise(plan: Plan, process_index, process_count, *, say, bar, chunk_time
     return totals
 
 
+def _restart_rate(bar) -> None:
+    """Start the bar's clock after a compile, so its samples/s are compute only (the compile is
+    reported on its own line)."""
+    if bar.n == 0:
+        bar.reset(total=bar.total)
+    else:
+        bar.unpause()
+
+
+def _messages(progress: bool):
+    """``say``: progress lines (hidden by ``progress=False``); ``tell``: what is always said (a
+    resume, a recomputed chunk). Both print above the bar (``tqdm.write``)."""
+
+    def tell(*parts):
+        tqdm.write(" ".join(map(str, parts)), file=sys.stderr)
+        sys.stderr.flush()
+
+    return (tell if progress else (lambda *a: None)), tell
+
+
+def verify_chunks(out, chunks, tell) -> list[int]:
+    """Check the content of the finished ``chunks`` against their index; a bad one is removed
+    (so it is recomputed) with a line naming it. Returns the bad chunks."""
+    bad = []
+    for c in chunks:
+        problem = verify_chunk(out, c)
+        if problem is not None:
+            tell(f"clx: warning: chunk {c} ({chunk_path(out, c, 'parquet').name}) is corrupt: {problem}; "
+                 "it is recomputed")
+            discard_chunk(out, c)
+            bad.append(c)
+    return bad
+
+
 def _run_in_process(plan: Plan, todo, executor, session: dict, say, bar) -> None:
     if executor is None:
         say(f"clx: compiling the batched run ({plan.chunk_size} samples per chunk)...")
         compiled = compile_batch(plan)
         say("clx: compiled function reused" if compiled.reused else f"clx: compiled in {compiled.compile_time_s:.1f} s")
         session.update(compile_time_s=compiled.compile_time_s, compile_cached=compiled.reused)
+        _restart_rate(bar)
     for k, c in enumerate(todo):
         bar.set_postfix_str(f"chunk {k + 1}/{len(todo)}")
         stats = run_chunk(plan, c, executor=executor)
@@ -204,42 +249,77 @@ def run_experiment(config_or_path, out=None, *, overrides=(), progress=True, pro
     out = pathlib.Path(out) if out is not None else default_out(config)
     plan = make_plan(config, out)
     prepare_folder(plan)
+    say, tell = _messages(progress)
+    with folder_lock(out, process_index, process_count):
+        _run_locked(plan, say, tell, process_index, process_count, executor, isolate, chunk_timeout,
+                    stall_timeout, progress)
+    return out
+
+
+def _run_locked(plan, say, tell, process_index, process_count, executor, isolate, chunk_timeout, stall_timeout,
+                progress) -> None:
+    config, out = plan.config, plan.out
+    mine_done = [c for c in sorted(done_chunks(out)) if c % process_count == process_index and c < plan.n_chunks]
+    verified = set(mine_done) - set(verify_chunks(out, mine_done, tell))
     todo = pending_chunks(plan, process_index, process_count)
-    mine = [c for c in range(plan.n_chunks) if c % process_count == process_index]
-    say = (lambda *a: print(*a, file=sys.stderr, flush=True)) if progress else (lambda *a: None)
+    n_mine = len(range(process_index, plan.n_chunks, process_count))
     say(f"clx: {config.name}: {plan.n_total} samples in {plan.n_chunks} chunks of {plan.chunk_size} -> {out}")
-    if len(mine) > len(todo):
-        say(f"clx: resuming: {len(mine) - len(todo)} of {len(mine)} chunks already done")
+    if n_mine > len(todo):
+        tell(f"clx: resuming: {n_mine - len(todo)} of {n_mine} chunks already done")
     isolated = bool(isolate and executor is None)
     session = dict(process_index=process_index, process_count=process_count, pid=os.getpid(), host=platform.node(),
                    started=now(), isolated=isolated, compile_time_s=0.0, compile_cached=False, run_time_s=0.0,
-                   samples_computed=0, chunks_computed=0, chunks_resumed=len(mine) - len(todo), restarts=0)
-    if todo:
-        n_todo = sum(plan.chunk_indices(c)[1] for c in todo)
-        bar = tqdm(total=n_todo, unit="sample", desc=config.name, disable=not progress, dynamic_ncols=True,
-                   file=sys.stderr)
-        try:
-            if isolated:
-                say(f"clx: computing in a watched worker process ({plan.chunk_size} samples per chunk)...")
-                session.update(_supervise(plan, process_index, process_count, say=say, bar=bar,
-                                          chunk_timeout=chunk_timeout, stall_timeout=stall_timeout))
-            else:
-                _run_in_process(plan, todo, executor, session, say, bar)
-        finally:
-            bar.close()
-            run_time = session["run_time_s"]
-            session.update(finished=now(), peak_rss_mb=max(session.get("peak_rss_mb") or 0.0, peak_rss_mb()),
-                           samples_per_s=session["samples_computed"] / run_time if run_time > 0 else None)
-            write_session(out, session, process_index)
-    else:
-        session.update(samples_per_s=None, peak_rss_mb=peak_rss_mb())
-    if all(chunk_done(out, c) for c in range(plan.n_chunks)):
+                   samples_computed=0, chunks_computed=0, chunks_resumed=n_mine - len(todo), restarts=0)
+    for _attempt in range(2):  # a second pass recomputes chunks found corrupt before the merge
+        if todo:
+            verified |= set(todo)  # written by this session
+            _compute(plan, todo, session, say, process_index, process_count, executor, isolated, chunk_timeout,
+                     stall_timeout, progress)
+        elif "samples_per_s" not in session:
+            session.update(samples_per_s=None, peak_rss_mb=peak_rss_mb())
+        done = {c for c in done_chunks(out) if c < plan.n_chunks}
+        if len(done) < plan.n_chunks:
+            break
+        verify_chunks(out, sorted(done - verified), tell)
+        verified |= done
+        todo = pending_chunks(plan, process_index, process_count)
+        if not todo:
+            break
+    done = {c for c in done_chunks(out) if c < plan.n_chunks}
+    if len(done) == plan.n_chunks:
         say("clx: merging results...")
         merge_results(plan, session)
     else:
-        left = [c for c in range(plan.n_chunks) if not chunk_done(out, c)]
-        say(f"clx: {len(left)} chunks of other processes are not finished; the last process to finish merges")
-    return out
+        say(f"clx: {plan.n_chunks - len(done)} chunks of other processes are not finished; the last process to "
+            "finish merges")
+
+
+def _compute(plan, todo, session, say, process_index, process_count, executor, isolated, chunk_timeout,
+             stall_timeout, progress) -> None:
+    config, out = plan.config, plan.out
+    n_todo = todo.n_samples(plan.chunk_size, plan.n_total)
+    bar = tqdm(total=n_todo, unit="sample", desc=config.name, disable=not progress, dynamic_ncols=True,
+               file=sys.stderr)
+    try:
+        if isolated:
+            say(f"clx: computing in a watched worker process ({plan.chunk_size} samples per chunk)...")
+            totals = _supervise(plan, process_index, process_count, say=say, bar=bar, chunk_timeout=chunk_timeout,
+                                stall_timeout=stall_timeout)
+            for key, value in totals.items():
+                if key == "peak_rss_mb":
+                    session[key] = max(session.get(key) or 0.0, value)
+                elif isinstance(value, list):
+                    session[key] = session.get(key, []) + value
+                else:
+                    session[key] = session.get(key, 0) + value
+        else:
+            _run_in_process(plan, todo, executor, session, say, bar)
+    finally:
+        bar.close()
+        run_time = session["run_time_s"]
+        session.update(finished=now(), peak_rss_mb=max(session.get("peak_rss_mb") or 0.0, peak_rss_mb()),
+                       samples_per_s=session["samples_computed"] / run_time if run_time > 0 else None)
+        write_session(out, session, process_index)
 
 
 def resume(folder, *, progress=True, isolate: bool = False, chunk_timeout: float | None = None) -> pathlib.Path:

@@ -29,13 +29,6 @@ RESERVED_COLUMNS = ("e_final", "theta_tilde_final", "rate_e", "rate_theta", "rat
                     "status", "kappa", "success", "assumption1", "grid_point")
 
 
-def bounds_block(n: int) -> int:
-    """Plants per call of ``inertia_bounds``: each call compiles anew, so large blocks amortise it;
-    memory grows as block * configurations * n^2 (about +320 MB at n = 2 and n = 3). A plant's
-    m1, m2 do not depend on its block: each is a min / max (exact) over its own configurations."""
-    return 64 if n <= 2 else max(4, 288 // (n * n))
-
-
 def input_key(name: str) -> int:
     """The fixed number a sampled input's name folds into its sample's key."""
     return zlib.crc32(name.encode()) & 0x7FFFFFFF
@@ -73,11 +66,9 @@ def plant_inertia_bounds(system, thetas: np.ndarray, cache: dict) -> tuple[np.nd
     thetas = np.asarray(thetas, float)
     uniq, inverse = np.unique(thetas, axis=0, return_inverse=True)
     todo = [u for u in range(len(uniq)) if uniq[u].tobytes() not in cache]
-    size = bounds_block(system.n)
-    for start in range(0, len(todo), size):
-        rows = todo[start : start + size]
-        m1, m2 = inertia_bounds(system, thetas=uniq[rows])
-        for k, u in enumerate(rows):
+    if todo:
+        m1, m2 = inertia_bounds(system, thetas=uniq[todo])  # the basis of M is computed once per system
+        for k, u in enumerate(todo):
             cache[uniq[u].tobytes()] = (float(m1[k]), float(m2[k]))
     pairs = np.array([cache[row.tobytes()] for row in uniq]).reshape(-1, 2)
     inverse = inverse.reshape(-1)

@@ -38,11 +38,14 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import math
+import pathlib
+import re
 from typing import Annotated, Any
 
 import numpy as np
 import yaml
-from pydantic import BaseModel, BeforeValidator, ConfigDict, Field
+from pydantic import AfterValidator, BaseModel, BeforeValidator, ConfigDict, Field
 
 from .._registry import CONTROLLERS, DEFAULT_TRAJECTORY, TRAJECTORIES, make_system
 from .._stack import Refresh, Stack
@@ -50,13 +53,13 @@ from .sampled import Sampled, SampledGain, SampledInput, SampledParam, as_array,
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", arbitrary_types_allowed=True)
+    model_config = ConfigDict(extra="forbid", arbitrary_types_allowed=True, allow_inf_nan=False)
 
 
 class SystemConfig(BaseModel):
     """``name`` (registered, or the attribute of ``module``) plus keyword overrides of the system."""
 
-    model_config = ConfigDict(extra="allow")
+    model_config = ConfigDict(extra="allow", allow_inf_nan=False)
     name: str | None = None
     module: str | None = None
 
@@ -66,7 +69,7 @@ class SystemConfig(BaseModel):
 
 
 class TrajectoryConfig(BaseModel):
-    model_config = ConfigDict(extra="allow")
+    model_config = ConfigDict(extra="allow", allow_inf_nan=False)
     name: str | None = None
 
     @property
@@ -100,12 +103,14 @@ def _parse_times(raw):
             raise ValueError(f"linspace takes [start, stop, N], got {arg!r}")
         start, stop = as_number(arg[0], "linspace start"), as_number(arg[1], "linspace stop")
         count = as_number(arg[2], "linspace N")
+        if not (np.isfinite(start) and np.isfinite(stop)):
+            raise ValueError(f"linspace start and stop must be finite, got {arg!r}")
         if count != int(count) or count < 1:
             raise ValueError(f"linspace N must be a whole number >= 1, got {arg[2]!r}")
         times = np.linspace(start, stop, int(count))
         value = LinspaceTimes(linspace=(start, stop, int(count)))
     elif isinstance(raw, (list, tuple)):
-        times = as_array(list(raw), "stack.times")
+        times = as_array(list(raw), "each instant")
         if times.ndim != 1:
             raise ValueError(f"must be a flat list of instants, got {raw!r}")
         value = [float(t) for t in times]
@@ -162,8 +167,19 @@ class SuccessConfig(_Strict):
     theta_tilde_final: float | None = Field(None, gt=0)
 
 
+def _check_name(name: str) -> str:
+    """A name is one folder name under the runs folder: no path separators, no ``..``."""
+    if not SAFE_NAME.fullmatch(name):
+        raise ValueError(f"{name!r} is not a plain folder name; allowed: letters, digits, '-', '_' and '.', not "
+                         "starting with '.' (it names runs/<name>-<time>; use --out to write elsewhere)")
+    return name
+
+
+SAFE_NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.\-]*")
+
+
 class ExperimentConfig(_Strict):
-    name: str = Field(min_length=1)
+    name: Annotated[str, AfterValidator(_check_name)] = Field(min_length=1)
     description: str = ""
     seed: int = Field(0, ge=0)
     n_samples: int = Field(gt=0)
@@ -192,7 +208,7 @@ class ExperimentConfig(_Strict):
 
     @property
     def n_grid(self) -> int:
-        return int(np.prod(self.grid_shape, dtype=int))
+        return math.prod(self.grid_shape)  # a Python int: no int64 overflow for absurd grids
 
     @property
     def n_total(self) -> int:
@@ -256,6 +272,26 @@ class ExperimentConfig(_Strict):
         d.pop("description", None)
         d["output"].pop("plots", None)
         return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
+
+    def user_files(self) -> dict[str, dict]:
+        """The content of every user file the config names (any section's ``module:`` key, e.g.
+        ``system.module``): dotted key -> ``{path, sha256}`` (sha256 None: the file is missing).
+        A resume refuses a folder whose files' content changed (``store.prepare_folder``)."""
+        return user_file_digests(self.model_dump(mode="python"))
+
+
+def user_file_digests(tree, prefix: str = "") -> dict[str, dict]:
+    out = {}
+    if isinstance(tree, dict):
+        for key, value in tree.items():
+            path = f"{prefix}{key}"
+            if key == "module" and isinstance(value, str):
+                f = pathlib.Path(value)
+                digest = hashlib.sha256(f.read_bytes()).hexdigest() if f.is_file() else None
+                out[path] = dict(path=str(f), sha256=digest)
+            elif isinstance(value, dict):
+                out.update(user_file_digests(value, path + "."))
+    return out
 
 
 def _to_arrays(kwargs: dict) -> dict:
