@@ -13,7 +13,7 @@ import numpy as np
 from tabulate import tabulate
 
 from ._bench_cli import bench_command
-from ._experiment.errors import ConfigError
+from ._experiment.errors import ConfigError, FolderBusy
 from ._experiment.jax_setup import prepare_jax
 from ._experiment.loading import load_config
 from ._experiment.runner import WorkerFailed, resume as resume_folder, run_experiment
@@ -76,8 +76,10 @@ def print_summary(out: pathlib.Path) -> None:
     manifest = json.loads((out / "manifest.json").read_text())
     counts = manifest["counts_by_status"]
     click.echo("")
-    click.echo(tabulate([[k, v] for k, v in counts.items()] + [["success", f"{manifest['success_fraction']:.3f}"]],
-                        headers=["status", "samples"]))
+    click.echo(tabulate([[k, v] for k, v in counts.items()], headers=["status", "samples"]))
+    n_total = sum(counts.values())
+    click.echo(f"\nsuccess: {manifest['success_fraction']:.3f} of {n_total} samples "
+               f"({round(manifest['success_fraction'] * n_total)} succeeded)")
     click.echo("")
     click.echo(tabulate(summary_rows(table), headers=["column", "median", "95%", "finite"]))
     rate = manifest.get("samples_per_s")
@@ -94,7 +96,7 @@ def _run(config, out, overrides, progress, process_index, process_count, in_proc
         else:
             folder = run_experiment(config, out, overrides=overrides, progress=progress, process_index=process_index,
                                     process_count=process_count, isolate=not in_process, chunk_timeout=chunk_timeout)
-    except ConfigError as err:
+    except (ConfigError, FolderBusy) as err:
         _fail(err)
     except WorkerFailed as err:
         click.echo(f"clx: {err}", err=True)

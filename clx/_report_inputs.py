@@ -136,6 +136,8 @@ def find_folders(dirs) -> list[pathlib.Path]:
         d = pathlib.Path(d)
         if (d / "summary.parquet").exists():
             out.append(d)
+        elif (d / "plan.json").exists():
+            raise MissingFactsError(incomplete_message(d))
         else:
             out += sorted(p.parent for p in d.rglob("summary.parquet"))
     seen, unique = set(), []
@@ -225,8 +227,15 @@ def read_facts(path: pathlib.Path, manifest: dict) -> list[dict]:
     return sorted(facts, key=lambda f: int(f.get("grid_index", 0)))
 
 
+def incomplete_message(path: pathlib.Path) -> str:
+    return (f"{path} is incomplete: it has no manifest.json (the run or its merge did not finish); "
+            f"`clx resume {path}` finishes it (it computes only the missing chunks) and merges it")
+
+
 def load_folder(path) -> Folder:
     path = pathlib.Path(path)
+    if not (path / "manifest.json").exists():
+        raise MissingFactsError(incomplete_message(path))
     config = yaml.safe_load((path / "config.yaml").read_text())
     manifest = json.loads((path / "manifest.json").read_text()) if (path / "manifest.json").exists() else {}
     facts = read_facts(path, manifest)
