@@ -387,8 +387,10 @@ def test_the_status_table_holds_counts_only(finished, capsys):
     capsys.readouterr()
     print_summary(finished)
     out = capsys.readouterr().out
-    table = out.split("\n\n")[1].splitlines()
-    assert table[0].split() == ["status", "samples"]
+    lines = out.splitlines()
+    start = next(i for i, line in enumerate(lines) if line.split()[:1] == ["status"])
+    table = lines[start : lines.index("", start)]
+    assert table[0].split() == ["status", "samples"] and len(table) > 2
     assert all(line.split()[-1].isdigit() for line in table[2:]), table
     assert "success" in out
 
