@@ -21,5 +21,5 @@ stack:
 sampling:
   q0: {uniform: [-0.5, 0.5]}
   theta_hat0: 0.0
-  theta: {relative_uniform: 0.2}
+  theta: {relative_uniform: 0.15}  # 0.2 reaches plants whose M is not positive definite (a corner of the box)
 solver: {rtol: 1.0e-6, atol: 1.0e-8, max_steps: 100000}

@@ -289,7 +289,7 @@ def test_a_samples_inertia_bounds_are_those_of_its_own_plant():
 THREE_LINK = dict(name="mc-three-link", seed=1, n_samples=3, t1=0.4, system={"name": "three_link_planar"},
                   controller={"name": "ofb_composite", "gains": {"k": 5.0, "ks": 20.0}},
                   stack={"times": {"linspace": [0.1, 0.3, 3]}},
-                  sampling={"q0": {"uniform": [-0.5, 0.5]}, "theta": {"relative_uniform": 0.2}},
+                  sampling={"q0": {"uniform": [-0.5, 0.5]}, "theta": {"relative_uniform": 0.15}},
                   solver={"max_steps": 2000}, output={"n_save": 3, "n_trajectories": 0, "plots": False})
 
 

@@ -449,3 +449,15 @@ def test_inertia_bounds_at_n3_equal_the_direct_route():
     m1, m2 = clx.systems.inertia_bounds(system, num=2000, thetas=thetas)
     np.testing.assert_allclose(m1, ref1, rtol=1e-12)
     np.testing.assert_allclose(m2, ref2, rtol=1e-12)
+
+
+def test_status_lines_do_not_print_onto_the_bar(finished, tmp_path, capsys):
+    out = tmp_path / "run"
+    shutil.copytree(finished, out)
+    chunk_path(out, 1, "json").unlink()
+    capsys.readouterr()
+    ex.run_experiment(config(), out, progress=True)
+    err = capsys.readouterr().err
+    said = [line for line in err.split("\n") if "clx:" in line]
+    assert said and all("|" not in line.split("\r")[-1].split("clx:")[0] for line in said), said
+    assert all(line.split("\r")[-1].startswith("clx:") for line in said), said
