@@ -5,7 +5,6 @@ refused before any work, clear messages; and the fast inertia bounds against the
 One small experiment (4 samples, chunks of 2, t1 = 1 s) is compiled once per module and reused."""
 
 import copy
-import json
 import os
 import pathlib
 import shutil
@@ -221,9 +220,7 @@ def test_non_finite_values_are_refused(tmp_path, text, path):
     assert any(p.startswith(path) and "finite" in m for p, m in err.value.problems), err.value.problems
 
 
-def test_a_trillion_samples_is_refused_at_once_with_the_limit(tmp_path):
-    f = tmp_path / "c.yaml"
-    f.write_text(yaml.safe_dump(config()) + "")
+def test_a_trillion_samples_is_refused_at_once_with_the_limit():
     t0 = time.perf_counter()
     with pytest.raises(ex.ConfigError) as err:
         ex.load_config(config(n_samples=10**12, chunk_size=128))

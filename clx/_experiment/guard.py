@@ -23,7 +23,7 @@ import sys
 import threading
 import time
 
-from .errors import FolderBusy
+from .errors import FolderBusy, FolderError
 from .store import LOCK_PREFIX, now
 
 try:
@@ -49,7 +49,10 @@ def _holders(out: pathlib.Path) -> str:
 
 
 def _lock(path: pathlib.Path, mode: int, out: pathlib.Path) -> int:
-    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    except OSError as err:
+        raise FolderError([("--out", f"cannot write the lock file {path}: {err.strerror or err}")]) from None
     try:
         fcntl.flock(fd, mode | fcntl.LOCK_NB)
     except BlockingIOError:

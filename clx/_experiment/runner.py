@@ -270,9 +270,14 @@ def _run_locked(plan, say, tell, process_index, process_count, executor, isolate
     session = dict(process_index=process_index, process_count=process_count, pid=os.getpid(), host=platform.node(),
                    started=now(), isolated=isolated, compile_time_s=0.0, compile_cached=False, run_time_s=0.0,
                    samples_computed=0, chunks_computed=0, chunks_resumed=n_mine - len(todo), restarts=0)
+    start_done = set(mine_done)
+
+    def unverified(done):  # finished chunks not verified yet and not written by this process
+        return sorted(c for c in done - verified
+                      if not (c % process_count == process_index and c not in start_done))
+
     for _attempt in range(2):  # a second pass recomputes chunks found corrupt before the merge
         if todo:
-            verified |= set(todo)  # written by this session
             _compute(plan, todo, session, say, process_index, process_count, executor, isolated, chunk_timeout,
                      stall_timeout, progress)
         elif "samples_per_s" not in session:
@@ -280,8 +285,9 @@ def _run_locked(plan, say, tell, process_index, process_count, executor, isolate
         done = {c for c in done_chunks(out) if c < plan.n_chunks}
         if len(done) < plan.n_chunks:
             break
-        verify_chunks(out, sorted(done - verified), tell)
-        verified |= done
+        bad = verify_chunks(out, unverified(done), tell)
+        verified |= done - set(bad)
+        start_done -= set(bad)
         todo = pending_chunks(plan, process_index, process_count)
         if not todo:
             break

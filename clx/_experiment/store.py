@@ -262,7 +262,7 @@ def prepare_folder(plan) -> None:
         (out / "sessions").mkdir(exist_ok=True)
         free = shutil.disk_usage(out).free
         need = estimated_bytes(plan)
-        if need > free:
+        if not plan_file.exists() and need > free:  # a new folder (a resume's chunks are on disk already)
             raise FolderError([("n_samples", f"{plan.n_total} samples need about {need / 1e9:.3g} GB on disk "
                                              f"({2 * ROW_BYTES_PER_VALUE * (16 + plan.n + 2 * plan.p)} bytes per "
                                              f"sample), the disk of {out} has {free / 1e9:.3g} GB free")])
