@@ -13,7 +13,7 @@ import numpy as np
 from tabulate import tabulate
 
 from ._bench_cli import bench_command
-from ._experiment.errors import ConfigError
+from ._experiment.errors import ConfigError, FolderBusy
 from ._experiment.jax_setup import prepare_jax
 from ._experiment.loading import load_config
 from ._experiment.runner import WorkerFailed, resume as resume_folder, run_experiment
@@ -112,7 +112,10 @@ def print_summary(out: pathlib.Path) -> None:
     table = read_summary(out)
     manifest = json.loads((out / "manifest.json").read_text())
     click.echo("")
-    click.echo(tabulate(fraction_rows(manifest), headers=["status", "samples", "fraction", "95% CI"]))
+    rows = fraction_rows(manifest)
+    click.echo(tabulate(rows[:-1], headers=["status", "samples", "fraction", "95% CI"]))
+    _, k, fraction, ci = rows[-1]
+    click.echo(f"\nsuccess: {k} of {sum(manifest['counts_by_status'].values())} samples ({fraction}, 95% CI {ci})")
     click.echo("")
     click.echo(tabulate(summary_rows(table), headers=["column", "median", "95%", "finite"]))
     rate = manifest.get("samples_per_s")
@@ -129,7 +132,7 @@ def _run(config, out, overrides, progress, process_index, process_count, in_proc
         else:
             folder = run_experiment(config, out, overrides=overrides, progress=progress, process_index=process_index,
                                     process_count=process_count, isolate=not in_process, chunk_timeout=chunk_timeout)
-    except ConfigError as err:
+    except (ConfigError, FolderBusy) as err:
         _fail(err)
     except WorkerFailed as err:
         click.echo(f"clx: {err}", err=True)
