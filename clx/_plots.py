@@ -23,6 +23,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from . import _verdicts as V
+from . import _verdicts_region as VR
 from ._experiment.histograms import histogram_quantiles
 
 PLOT_FILES = ("rates.png", "envelope_e.png", "envelope_theta_tilde.png", "envelope_y.png", "final_error.png")
@@ -161,7 +162,7 @@ def threshold_success_map(table, config, path, title=""):
 
 def roa_map(panels, path: pathlib.Path, title: str, x_label: str = "|e(0)|",
             y_label: str = "|theta_tilde(0)|") -> str:
-    """Region of attraction, one panel per ``(label, cells)`` (``cells``: ``clx._verdicts.roa_cells``):
+    """Region of attraction, one panel per ``(label, cells)`` (``cells``: ``clx._verdicts_region.roa_cells``):
     every non-empty cell shows ``k/n``; cells whose lower confidence bound clears the threshold
     are shaded green, the others grey in proportion to their success fraction."""
     from matplotlib.patches import Patch, Rectangle
@@ -196,7 +197,7 @@ def roa_panels(table, success_column: str = "success", x: str = ROA_AXES[0], y: 
         return []
     groups = list(table.groupby("grid_point")) if "grid_point" in table.columns else [("all runs", table)]
     return [(f"grid point {g}" if "grid_point" in table.columns else g,
-             V.roa_cells(t[x].to_numpy(float), t[y].to_numpy(float), t[success_column].to_numpy(bool)))
+             VR.roa_cells(t[x].to_numpy(float), t[y].to_numpy(float), t[success_column].to_numpy(bool)))
             for g, t in groups[:ROA_MAX_PANELS]]
 
 

@@ -13,6 +13,7 @@ import numpy as np
 import pandas as pd
 
 from . import _verdicts as V
+from . import _verdicts_region as VR
 from ._report_inputs import Folder, indexed_columns
 from ._stats import quantile_intervals
 
@@ -217,10 +218,10 @@ def mechanism_ratio(folders: list[Folder]) -> pd.Series | None:
 
 def semiglobal_table(f: Folder) -> tuple[str | None, pd.DataFrame]:
     """Per (``|e(0)|`` bin, swept gain) cell with at least ``MIN_BIN`` runs: the fraction meeting
-    ``clx._verdicts.semiglobal_success_mask`` and medians; returns the swept column and the table."""
+    ``clx._verdicts_region.semiglobal_success_mask`` and medians; returns the swept column and the table."""
     gcols = f.grid_columns()
     gcol = gcols[0] if gcols else None
-    df = f.df.assign(radius=radius_bins(f.df["e0"]).to_numpy(), succ=V.semiglobal_success_mask(f.df).to_numpy())
+    df = f.df.assign(radius=radius_bins(f.df["e0"]).to_numpy(), succ=VR.semiglobal_success_mask(f.df).to_numpy())
     df["gain"] = df[gcol] if gcol else 0.0
     t = df.groupby(["radius", "gain"]).agg(success=("succ", "mean"), n=("succ", "size"), k=("succ", "sum"),
                                            rate_e=("rate_e", "median"),
@@ -237,7 +238,7 @@ def semiglobal_runs(f: Folder) -> pd.DataFrame:
     gcols = f.grid_columns()
     return pd.DataFrame(dict(e0=f.df["e0"].to_numpy(float), theta_tilde0=f.df["theta_tilde0"].to_numpy(float),
                              gain=(f.df[gcols[0]] if gcols else pd.Series(0.0, index=f.df.index)).to_numpy(float),
-                             success=V.semiglobal_success_mask(f.df).to_numpy(bool)))
+                             success=VR.semiglobal_success_mask(f.df).to_numpy(bool)))
 
 
 def radius_edges(e0) -> np.ndarray:

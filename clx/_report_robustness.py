@@ -1,6 +1,6 @@
 """The report's sections on SPEC section 7: "Robustness" (tracking error, parameter floor and
 distance to ``theta*`` against each robustness input's level, per law) and "What does hold" (the
-three corrected claims, each with its verdict from ``clx._verdicts`` and its evidence).
+three corrected claims, each with its verdict from ``clx._verdicts_corrected`` and its evidence).
 
 Robustness folders are those whose summary has the level columns of a ``perturbation`` section;
 each input's table takes the rows where every *other* input is off (one input at a time)."""
@@ -12,6 +12,7 @@ import pandas as pd
 
 from . import _plots as P
 from . import _verdicts as V
+from . import _verdicts_corrected as VC
 from ._report_analysis import ok_rows, percentile
 from ._report_text import Writer, fmt, md_table, pct
 
@@ -82,15 +83,15 @@ def what_holds(rep: Writer):
     rep.w("## What does hold: the corrected claims (SPEC section 7)", "",
           "With a fixed desired-state stack the estimate settles at the CL term's fixed point "
           "`theta* = A^-1 b = theta + A^-1 sum_i Y_i^T Omega_i`, not at `theta`. The claims tested in its place, each "
-          "with its criterion fixed in `clx/_verdicts.py` before the runs:", "")
+          "with its criterion fixed in `clx/_verdicts_corrected.py` before the runs:", "")
     folders = _corrected_folders(rep)
 
     rep.w("### 1. Exponential convergence to theta* once the stack is complete", "",
-          f"**Criterion.** {V.THETA_STAR_CRITERION}", "")
+          f"**Criterion.** {VC.THETA_STAR_CRITERION}", "")
     verdicts, rows = [], []
     for f in folders:
-        mask = V.theta_star_convergence_mask(f.df)
-        v = V.theta_star_convergence_verdict(*V.count(mask), claim=f.label)
+        mask = VC.theta_star_convergence_mask(f.df)
+        v = VC.theta_star_convergence_verdict(*VC.count(mask), claim=f.label)
         verdicts.append(v)
         ok = ok_rows(f.df)
         rows.append([f.label, f.controller, len(f.df), pct(mask.mean()), fmt(percentile(ok["theta_star_error_final"], 50)),
@@ -105,11 +106,11 @@ def what_holds(rep: Writer):
     rep.verdict("Corrected claim 1: theta_hat -> theta* exponentially", V.combine("theta_star", verdicts))
 
     rep.w("### 2. Ultimate bound |theta - theta*| <= ||A^-1|| sum |Y_i| |Omega_i|", "",
-          f"**Criterion.** {V.ULTIMATE_BOUND_CRITERION}", "")
+          f"**Criterion.** {VC.ULTIMATE_BOUND_CRITERION}", "")
     verdicts, rows = [], []
     for f in folders:
-        mask = V.ultimate_bound_mask(f.df)
-        v = V.ultimate_bound_verdict(*V.count(mask), claim=f.label)
+        mask = VC.ultimate_bound_mask(f.df)
+        v = VC.ultimate_bound_verdict(*VC.count(mask), claim=f.label)
         verdicts.append(v)
         ok = ok_rows(f.df)
         ratio = ok["theta_star_floor"] / ok["ultimate_bound"]
@@ -121,7 +122,7 @@ def what_holds(rep: Writer):
                         "median ratio", "95 % ratio", "verdict"], rows), "")
     rep.verdict("Corrected claim 2: ultimate bound on |theta - theta*|", V.combine("ultimate_bound", verdicts))
 
-    rep.w("### 3. Recovery with a refreshed or an actual-state stack", "", f"**Criterion.** {V.RECOVERY_CRITERION}", "")
+    rep.w("### 3. Recovery with a refreshed or an actual-state stack", "", f"**Criterion.** {VC.RECOVERY_CRITERION}", "")
     verdicts, rows = [], []
     for f in _recovery_folders(rep):
         v = V.exponential_verdict(f.df, f.df["stalled"], claim=f.label, in_hypotheses=bool(f.meta.get("in_hypotheses")))
@@ -133,4 +134,4 @@ def what_holds(rep: Writer):
     if rows:
         rep.w(md_table(["batch", "controller", "stack", "runs", "median theta_tilde(t1)/theta", "median rate_theta",
                         "converged", "verdict"], rows), "")
-    rep.verdict("Corrected claim 3: recovery of theta_tilde -> 0", V.recovery_verdict(verdicts))
+    rep.verdict("Corrected claim 3: recovery of theta_tilde -> 0", VC.recovery_verdict(verdicts))

@@ -11,6 +11,7 @@ import pandas as pd
 
 from . import _plots as P
 from . import _verdicts as V
+from . import _verdicts_region as VR
 from ._report_analysis import (
     MIN_BIN,
     batch_stats,
@@ -41,7 +42,7 @@ from ._stats import binomial_ci
 def header(rep: Writer):
     rep.w("# clx: verdicts on the paper's claims", "")
     rep.w(f"Generated {datetime.datetime.now().astimezone().isoformat(timespec='seconds')} by `clx report` "
-          f"from {len(rep.folders)} results folders. Every criterion below is fixed in `clx/_verdicts.py` and "
+          f"from {len(rep.folders)} results folders. Every criterion below is fixed in `clx/_verdicts*.py` and "
           "was written before any of these runs; the thresholds are "
           f"`HOLD_FRACTION = {V.HOLD_FRACTION}`, `FAIL_FRACTION = {V.FAIL_FRACTION}`, `ZERO_TOL = {V.ZERO_TOL}`, "
           f"`FLOOR_TOL = {V.FLOOR_TOL}`, `STALL_RATIO = {V.STALL_RATIO}`, "
@@ -124,7 +125,7 @@ def _roa_figure(rep: Writer, f, gcol, law) -> str:
     """The region of attraction per gain: semi-global success on (``|e(0)|``, ``|theta_tilde(0)|``)."""
     runs = semiglobal_runs(f)
     panels = [(f"{gcol} = {fmt(g)}" if gcol else f.label,
-               V.roa_cells(r["e0"].to_numpy(float), r["theta_tilde0"].to_numpy(float), r["success"].to_numpy(bool)))
+               VR.roa_cells(r["e0"].to_numpy(float), r["theta_tilde0"].to_numpy(float), r["success"].to_numpy(bool)))
               for g, r in list(runs.groupby("gain"))[:P.ROA_MAX_PANELS]]
     return P.roa_map(panels, rep.figdir / f"roa_{law}_{f.path.name}.png", f"{f.label}: semi-global success per cell")
 
@@ -133,14 +134,14 @@ def semiglobal(rep: Writer):
     folders = rep.by("semiglobal")
     laws = sorted({f.claim or f.controller for f in folders}) or ["thm1", "thm2", "thm3"]
     rep.w("## Semi-global regions: success against initial-error radius and gains", "",
-          f"**Paper.** {SEMIGLOBAL_PAPER}", "", f"**Criterion.** {V.SEMIGLOBAL_CRITERION}", "")
+          f"**Paper.** {SEMIGLOBAL_PAPER}", "", f"**Criterion.** {VR.SEMIGLOBAL_CRITERION}", "")
     for law in laws:
         title = f"Semi-global region, {law} law"
         fs = [f for f in folders if (f.claim or f.controller) == law]
         rep.w(f"### {title}", "")
         if not fs:
             rep.w("No results folder.", "")
-            rep.verdict(title, V.Verdict(f"semiglobal-{law}", V.INCONCLUSIVE, "no results folder", V.SEMIGLOBAL_CRITERION))
+            rep.verdict(title, V.Verdict(f"semiglobal-{law}", V.INCONCLUSIVE, "no results folder", VR.SEMIGLOBAL_CRITERION))
             continue
         tables = [(f, *semiglobal_table(f)) for f in fs]
         for f, gcol, t in tables:
@@ -148,7 +149,7 @@ def semiglobal(rep: Writer):
                 rep.w(f"`{f.label}`: fewer than {MIN_BIN} runs in every (radius bin, gain) cell: nothing to read.", "")
                 continue
             piv = t.pivot(index="radius", columns="gain", values="success")
-            cells = V.semiglobal_cells(t)
+            cells = VR.semiglobal_cells(t)
             cells["cell"] = [pct_interval(r.success, r.ci_lo, r.ci_hi) for r in cells.itertuples()]
             piv_ci = cells.pivot(index="radius", columns="gain", values="cell")
             heads = ["|e(0)|"] + [fmt(g) for g in piv.columns]
@@ -181,7 +182,7 @@ def semiglobal(rep: Writer):
             rep.fig(_roa_figure(rep, f, gcol, law), f"region of attraction {law}")
         table = pd.concat([t for _, _, t in tables], ignore_index=True)
         runs = pd.concat([semiglobal_runs(f) for f in fs], ignore_index=True)
-        v = V.semiglobal_verdict(table, claim=f"semiglobal-{law}", runs=runs, edges=radius_edges(runs["e0"]))
+        v = VR.semiglobal_verdict(table, claim=f"semiglobal-{law}", runs=runs, edges=radius_edges(runs["e0"]))
         e0max = max(float(np.nanmax(f.df["e0"])) for f in fs)
         v.reason += f"; tested |e(0)| <= {e0max:.2f} rad, {sum(len(f.df) for f in fs)} runs"
         rep.verdict(title, v)

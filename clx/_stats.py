@@ -74,7 +74,7 @@ def fraction_ci(mask, confidence: float = DEFAULT_CONFIDENCE) -> dict[str, float
     """``{k, n, fraction, ci_lo, ci_hi}`` of a boolean per-run column (a NaN counts as False: a run
     whose criterion could not be evaluated did not meet it)."""
     m = np.asarray(mask)
-    m = np.where(pd.isna(m), False, m).astype(bool) if m.dtype == object else m.astype(bool)
+    m = np.where(pd.isna(m), False, m).astype(bool)
     k, n = int(m.sum()), int(m.size)
     lo, hi = binomial_ci(k, n, confidence)
     return dict(k=k, n=n, fraction=k / n if n else math.nan, ci_lo=lo, ci_hi=hi)

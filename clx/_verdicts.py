@@ -34,15 +34,9 @@ The rules (``*_CRITERION`` below are the texts the report prints):
 - The stack: **holds** if every placement has ``lambda_min > 0`` and its converged fraction clears
   ``HOLD_FRACTION``; **fails** if some placement with ``lambda_min > 0`` has a floor fraction that
   clears ``FAIL_FRACTION``, or none has ``lambda_min > 0``; otherwise **inconclusive**.
-- Semi-global: a radius bin is *covered* when some gain's success fraction there clears
-  ``HOLD_FRACTION``, *hopeless* when every gain's is below it; a larger gain *breaks* a run when
-  the smaller gain clears ``HOLD_FRACTION`` and the larger's upper bound is below the smaller's
-  lower bound minus ``FAIL_FRACTION``; the largest gains *do worse* when their upper bound is below
-  the best gain's lower bound minus ``FAIL_FRACTION``. **holds** if every bin is covered and no
-  gain breaks a run; **fails** if some bin is hopeless and its largest gains do worse; otherwise
-  **inconclusive**. The verdict also reports, per gain, the largest ``|e(0)|`` radius certified
-  at 95 % (``clx.stats.certified_radius``, rule ``RADIUS_RULE``: every shell below it clears
-  ``HOLD_FRACTION`` on its own).
+
+The semi-global / region-of-attraction rules are in ``clx._verdicts_region``, SPEC section 7's
+corrected claims in ``clx._verdicts_corrected``; both read the thresholds and helpers here.
 """
 
 from __future__ import annotations
@@ -53,7 +47,7 @@ import math
 import numpy as np
 import pandas as pd
 
-from ._stats import binomial_ci, certified_radius, fraction_ci, roa_grid
+from ._stats import binomial_ci, fraction_ci
 
 HOLD_FRACTION = 0.95
 FAIL_FRACTION = 0.05
@@ -65,7 +59,6 @@ E_ABS_TOL = 1e-4  # rad: tracking error counted as zero below this, whatever |e(
 LAMBDA_MIN_POSITIVE = 1e-10  # lambda_min(sum Y_i^T Y_i) counted as positive above this
 
 CONFIDENCE = 0.95  # two-sided level of every interval a verdict rests on
-RADIUS_RULE = "bins"  # clx.stats.certified_radius: every |e(0)| shell must clear on its own
 
 HOLDS, FAILS, INCONCLUSIVE = "holds", "fails", "inconclusive"
 CONFIDENCE_TEXT = f"{100 * CONFIDENCE:g} %"
@@ -75,6 +68,13 @@ CI_TEXT = f"{CONFIDENCE_TEXT} CI"
 def interval(mask) -> dict:
     """``{k, n, fraction, ci_lo, ci_hi}`` of a per-run boolean column at ``CONFIDENCE``."""
     return fraction_ci(np.asarray(mask), CONFIDENCE)
+
+
+def counts_interval(k: int, n: int) -> dict:
+    """``{k, n, fraction, ci_lo, ci_hi}`` of ``k`` runs out of ``n`` at ``CONFIDENCE`` (``interval``'s
+    dict, from counts)."""
+    lo, hi = binomial_ci(k, n, CONFIDENCE)
+    return dict(k=int(k), n=int(n), fraction=k / n if n else math.nan, ci_lo=lo, ci_hi=hi)
 
 
 def clears(ci: dict, threshold: float) -> bool:
@@ -138,14 +138,6 @@ def _stall_summary(stalled):
         return float(known.mean()) if len(known) else None
     return stalled
 
-
-def semiglobal_success_mask(df: pd.DataFrame) -> pd.Series:
-    """The semi-global claim's per-run success (``SEMIGLOBAL_CRITERION``): ok, tracking error
-    reduced to ``max(1e-2 |e(0)|, 1e-4)`` with a decreasing trend (``rate_e > 0``). Not the
-    ``success`` column of ``summary.parquet``, which is the config's absolute thresholds."""
-    ok = _status(df) == "ok"
-    e_tol = np.maximum(ASYMPTOTIC_REDUCTION * df["e0"], E_ABS_TOL)
-    return ok & (df["e_final"] <= e_tol) & (df["rate_e"] > 0)
 
 
 def stalled_from_median(ts, median) -> bool | None:
@@ -331,105 +323,6 @@ def stack_verdict(groups: list[dict]) -> Verdict:
     return Verdict(claim, INCONCLUSIVE, desc, STACK_CRITERION, nums)
 
 
-SEMIGLOBAL_CRITERION = (
-    f"Decided before the runs. {_BOUNDS} Semi-global: for every initial-error radius some gain works. "
-    f"A run *succeeds* if ok, `|e(t1)| <= max({ASYMPTOTIC_REDUCTION:g} |e(0)|, {E_ABS_TOL:g})` and "
-    f"`rate_e > 0`. Per radius bin: *covered* if some gain's success fraction clears {HOLD_FRACTION:g}; "
-    f"*hopeless* if every gain's is below {HOLD_FRACTION:g}; a larger gain *breaks* a working run if "
-    f"the next smaller gain clears {HOLD_FRACTION:g} and the larger's upper bound is below the smaller's "
-    f"lower bound minus {FAIL_FRACTION:g}; the largest gain *does worse* if its upper bound is below the best "
-    f"gain's lower bound minus {FAIL_FRACTION:g}. **holds** if every bin is covered and no gain breaks a "
-    f"working run. **fails** if some bin is hopeless and its largest gain does worse (raising the gain, as "
-    f"the remark prescribes, does not recover the run). Otherwise **inconclusive** (a finite grid cannot "
-    f"refute the existence of a larger working gain). Reported with it, per gain: the largest `|e(0)|` "
-    f"radius certified at {CONFIDENCE_TEXT}, the largest bin edge below which every bin's success fraction "
-    f"clears {HOLD_FRACTION:g} (`clx.stats.certified_radius`, rule `{RADIUS_RULE}`)."
-)
-
-
-def semiglobal_cells(table: pd.DataFrame) -> pd.DataFrame:
-    """``table`` (rows: radius bin, gain; ``success`` fraction, ``n`` and optionally ``k``) with
-    ``k``, ``ci_lo``, ``ci_hi`` at ``CONFIDENCE``."""
-    t = table.copy()
-    if "k" not in t:
-        t["k"] = np.round(t["success"] * t["n"]).astype(int)
-    t["ci_lo"], t["ci_hi"] = binomial_ci(t["k"].to_numpy(int), t["n"].to_numpy(int), CONFIDENCE)
-    return t
-
-
-def radius_certificates(runs: pd.DataFrame, edges) -> dict:
-    """Per gain, ``clx.stats.certified_radius`` of the semi-global success (``runs``: columns
-    ``e0``, ``gain``, ``success``) over the ``|e(0)|`` shells ``edges``."""
-    return {g: certified_radius(r["e0"].to_numpy(float), r["success"].to_numpy(bool), edges,
-                                threshold=HOLD_FRACTION, confidence=CONFIDENCE, rule=RADIUS_RULE)
-            for g, r in runs.groupby("gain")}
-
-
-def roa_cells(x, y, success, bins=6) -> pd.DataFrame:
-    """Region-of-attraction cells of two per-run inputs (``clx.stats.roa_grid``): a cell is
-    certified when its success fraction clears ``HOLD_FRACTION`` at ``CONFIDENCE``."""
-    return roa_grid(x, y, success, bins, bins, threshold=HOLD_FRACTION, confidence=CONFIDENCE)
-
-
-def _cell(t: pd.DataFrame, r, g) -> dict:
-    row = t[(t["radius"] == r) & (t["gain"] == g)].iloc[0]
-    return dict(k=int(row["k"]), n=int(row["n"]), fraction=float(row["success"]), ci_lo=float(row["ci_lo"]),
-                ci_hi=float(row["ci_hi"]))
-
-
-def semiglobal_verdict(table: pd.DataFrame, claim: str = "semiglobal", runs: pd.DataFrame | None = None,
-                       edges=None) -> Verdict:
-    """``table``: rows (radius bin, gain) with columns ``radius``, ``gain``, ``success``, ``n``
-    (and ``k``). ``runs`` (columns ``e0``, ``gain``, ``success`` per run) with ``edges`` adds the
-    certified radius per gain (``numbers["certified_radius"]``) to the reason."""
-    if table is None or len(table) == 0:
-        return Verdict(claim, INCONCLUSIVE, "no semi-global grid results", SEMIGLOBAL_CRITERION, {})
-    t = semiglobal_cells(table)
-    gains = sorted(t["gain"].unique())
-    uncovered, hopeless, breaks, worse_with_gain, best = [], [], [], [], {}
-    for r in sorted(t["radius"].unique()):
-        cells = [(g, _cell(t, r, g)) for g in gains if ((t["radius"] == r) & (t["gain"] == g)).any()]
-        top = max(cells, key=lambda gc: gc[1]["ci_lo"])
-        best[r] = top[1]
-        if not clears(top[1], HOLD_FRACTION):
-            uncovered.append(r)
-        if all(below(c, HOLD_FRACTION) for _, c in cells):
-            hopeless.append(r)
-        for (_, a), (_, b) in zip(cells[:-1], cells[1:]):
-            if clears(a, HOLD_FRACTION) and b["ci_hi"] < a["ci_lo"] - FAIL_FRACTION:
-                breaks.append(r)
-                break
-        if len(cells) >= 2 and cells[-1][1]["ci_hi"] < top[1]["ci_lo"] - FAIL_FRACTION:
-            worse_with_gain.append(r)
-    nums = dict(best_success={r: c["fraction"] for r, c in best.items()}, best_ci=best, uncovered=uncovered,
-                hopeless=hopeless, breaks=breaks, worse_with_gain=worse_with_gain)
-    radius_text = ""
-    if runs is not None and edges is not None and len(runs):
-        certs = radius_certificates(runs, edges)
-        nums["certified_radius"] = {g: c["radius"] for g, c in certs.items()}
-        radius_text = (f"; largest |e(0)| radius certified at {CONFIDENCE_TEXT} per gain: "
-                       + ", ".join(f"{g:g}: {c['radius']:.3g} rad" for g, c in certs.items()))
-
-    def at(rs):
-        return ", ".join(f"{r:.3g} ({best[r]['k']}/{best[r]['n']}, {CI_TEXT} [{best[r]['ci_lo']:.3f}, "
-                         f"{best[r]['ci_hi']:.3f}] for the best gain)" for r in rs)
-
-    hard = [r for r in hopeless if r in worse_with_gain]
-    if hard:
-        return Verdict(claim, FAILS, f"at radius {at(hard)} every gain is below {HOLD_FRACTION:g} and the largest gain "
-                                     f"does worse{radius_text}", SEMIGLOBAL_CRITERION, nums)
-    if not uncovered and not breaks:
-        return Verdict(claim, HOLDS, f"every radius has a gain whose success clears {HOLD_FRACTION:g} (weakest: "
-                                     f"{at([min(best, key=lambda r: best[r]['ci_lo'])])}); more gain never breaks it"
-                                     f"{radius_text}", SEMIGLOBAL_CRITERION, nums)
-    why = []
-    if uncovered:
-        why.append(f"no gain in the grid clears {HOLD_FRACTION:g} at radius {at(uncovered)}")
-    if breaks:
-        why.append(f"raising the gain breaks a working run at radius {', '.join(f'{r:.3g}' for r in breaks)}")
-    return Verdict(claim, INCONCLUSIVE, "; ".join(why) + radius_text, SEMIGLOBAL_CRITERION, nums)
-
-
 COMBINE_RULE = (
     "A claim tested on several batches (the theorem's default configuration and, where it can be "
     "simulated, a batch whose gains satisfy the theorem's conditions): **fails** if any batch fails, "
@@ -453,115 +346,3 @@ def combine(claim: str, verdicts: list[Verdict]) -> Verdict:
         claim, INCONCLUSIVE, "; ".join(f"[{v.claim}] {v.verdict}: {v.reason}" for v in verdicts if v.verdict != HOLDS),
         COMBINE_RULE, {},
     )
-
-
-# ---- SPEC section 7: the corrected claims (new rules, on 95 % confidence bounds) ---------------
-#
-# Written before any run of the corrected-claim columns. Each rule counts the runs that *meet* a
-# per-run condition (k of n, every run of the batch in n) and decides on the exact two-sided 95 %
-# Clopper-Pearson interval of the meeting fraction (``clx.stats.binomial_ci``):
-# **holds** if its lower bound >= HOLD_FRACTION (we are 95 % sure that at least 95 % of such runs
-# meet it), **fails** if its upper bound < HOLD_FRACTION (95 % sure that more than 5 % do not),
-# otherwise **inconclusive** (too few runs to tell: 8 of 8 runs gives a lower bound of 0.63; 59 of
-# 59 is the smallest batch that can hold).
-
-CI_CONFIDENCE = 0.95
-
-BOUNDS_RULE = (
-    f"Decision on the exact two-sided {CI_CONFIDENCE:.0%} Clopper-Pearson interval [lo, hi] of the fraction of runs "
-    f"that meet the condition (k of n, all runs of the batch): **holds** if lo >= {HOLD_FRACTION:.0%}, **fails** if "
-    f"hi < {HOLD_FRACTION:.0%}, otherwise **inconclusive** (59 of 59 is the smallest batch that can hold)."
-)
-
-THETA_STAR_CRITERION = (
-    "Decided before the runs (SPEC section 7, claim 1: exponential convergence to the CL fixed point "
-    "`theta* = A^-1 b` of the active stack window, once the stack is complete at `t_c`). Phase 1 measured that "
-    "`|theta_hat - theta*|` falls to about 1e-5 within a second of `t_c` and then plateaus at the solver's "
-    "tolerance, so a rate fitted over all of `[t_c, t1]` measures the plateau, not the convergence. The claim "
-    "is therefore tested as: a run *meets* it when status ok, `|theta_hat - theta*|` reaches "
-    "`theta_star_tol = 100 (rtol |theta| + atol)` at some saved `t >= t_c` (`t_reach_star` finite), is still "
-    "within it at `t1` (`theta_star_error_final <= theta_star_tol`), and the theorem's bound with its own "
-    "kappa, restarted at `t_c`, holds for the error vector about theta* over all of `[t_c, t1]` for some "
-    "`c > 0` (`certified_rate_star > 0`; `y` with `theta_tilde` replaced by `theta* - theta_hat`). The mean "
-    "rate until the tolerance is reached (`rate_reach_star`) is reported as evidence, not thresholded. "
-    + BOUNDS_RULE
-)
-
-ULTIMATE_BOUND_CRITERION = (
-    "Decided before the runs (SPEC section 7, claim 2): a run *meets* it when status ok, `A = sum Y_i^T Y_i` of "
-    "the active window is non-singular (the bound is finite) and `|theta - theta*| <= ||A^-1|| sum_i |Y_i| "
-    "|Omega_i|` (2-norms, `Omega_i = U_i - Y_i theta` at the recording instants), with 1e-9 relative slack for "
-    "rounding. The ratio `|theta - theta*| / bound` (how tight the bound is) is reported as evidence. "
-    + BOUNDS_RULE
-)
-
-RECOVERY_CRITERION = (
-    "Decided before the runs (SPEC section 7, claim 3): with a refreshed stack or an actual-state stack (ICL), "
-    "the original claim, `theta_tilde -> 0` exponentially, holds. Each such batch is judged by the exponential "
-    "rule of Theorems 1-2 (`exponential_verdict`; a baseline has no gain conditions, so divergence only makes it "
-    "inconclusive). The claim **holds** if every recovery batch holds, **fails** if any fails, otherwise (or with "
-    "no recovery batch) **inconclusive**."
-)
-
-
-def count(mask) -> tuple[int, int]:
-    """``(k, n)``: the runs where ``mask`` is True (NaN: False) and all runs."""
-    m = np.asarray(pd.Series(mask).fillna(False), bool) if not isinstance(mask, np.ndarray) else np.asarray(mask, bool)
-    return int(m.sum()), int(m.size)
-
-
-def fraction_verdict(claim: str, k: int, n: int, criterion: str, what: str, numbers: dict | None = None) -> Verdict:
-    """``BOUNDS_RULE`` on ``k`` of ``n`` runs meeting the claim's condition ``what``."""
-    from ._stats import binomial_ci
-
-    nums = dict(numbers or {}, k=int(k), n=int(n))
-    if n == 0:
-        return Verdict(claim, INCONCLUSIVE, "no runs", criterion, nums)
-    lo, hi = binomial_ci(k, n, CI_CONFIDENCE)
-    nums.update(fraction=k / n, ci_lo=lo, ci_hi=hi)
-    text = f"{k} of {n} runs {what} ({k / n:.1%}, {CI_CONFIDENCE:.0%} CI [{lo:.1%}, {hi:.1%}])"
-    if lo >= HOLD_FRACTION:
-        return Verdict(claim, HOLDS, text, criterion, nums)
-    if hi < HOLD_FRACTION:
-        return Verdict(claim, FAILS, text, criterion, nums)
-    return Verdict(claim, INCONCLUSIVE, text + f": the interval straddles {HOLD_FRACTION:.0%}", criterion, nums)
-
-
-def theta_star_convergence_mask(df: pd.DataFrame) -> pd.Series:
-    """Per run: claim 1's condition (``THETA_STAR_CRITERION``)."""
-    ok = _status(df) == "ok"
-    reached = np.isfinite(df["t_reach_star"].to_numpy(float))
-    stays = df["theta_star_error_final"] <= df["theta_star_tol"]
-    return ok & reached & stays & (df["certified_rate_star"] > 0)
-
-
-def theta_star_convergence_verdict(k: int, n: int, claim: str = "theta_star", numbers: dict | None = None) -> Verdict:
-    """Claim 1 from ``k`` of ``n`` runs meeting ``theta_star_convergence_mask``."""
-    return fraction_verdict(claim, k, n, THETA_STAR_CRITERION, "converge to theta* within the bound", numbers)
-
-
-def ultimate_bound_mask(df: pd.DataFrame) -> pd.Series:
-    """Per run: claim 2's condition (``ULTIMATE_BOUND_CRITERION``)."""
-    ok = _status(df) == "ok"
-    bound = df["ultimate_bound"].to_numpy(float)
-    floor = df["theta_star_floor"].to_numpy(float)
-    with np.errstate(invalid="ignore"):
-        holds = np.isfinite(bound) & np.isfinite(floor) & (floor <= bound * (1.0 + 1e-9))
-    return ok & holds
-
-
-def ultimate_bound_verdict(k: int, n: int, claim: str = "ultimate_bound", numbers: dict | None = None) -> Verdict:
-    """Claim 2 from ``k`` of ``n`` runs meeting ``ultimate_bound_mask``."""
-    return fraction_verdict(claim, k, n, ULTIMATE_BOUND_CRITERION, "obey |theta - theta*| <= the bound", numbers)
-
-
-def recovery_verdict(batch_verdicts: list[Verdict], claim: str = "recovery") -> Verdict:
-    """Claim 3 from the exponential verdicts of the refreshed / actual-state-stack batches."""
-    if not batch_verdicts:
-        return Verdict(claim, INCONCLUSIVE, "no refreshed-stack or actual-state-stack batch", RECOVERY_CRITERION, {})
-    desc = "; ".join(f"[{v.claim}] {v.verdict}: {v.reason}" for v in batch_verdicts)
-    if any(v.verdict == FAILS for v in batch_verdicts):
-        return Verdict(claim, FAILS, desc, RECOVERY_CRITERION, {})
-    if all(v.verdict == HOLDS for v in batch_verdicts):
-        return Verdict(claim, HOLDS, desc, RECOVERY_CRITERION, {})
-    return Verdict(claim, INCONCLUSIVE, desc, RECOVERY_CRITERION, {})

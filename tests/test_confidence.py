@@ -18,6 +18,7 @@ from tiny_results import tiny_results
 
 from clx import _plots as P
 from clx import _verdicts as V
+from clx import _verdicts_region as VR
 from clx._cli import main, print_summary
 from clx._experiment.errors import ConfigError
 from clx._experiment.loading import load_config
@@ -117,29 +118,29 @@ def cells(spec):
 
 def test_semiglobal_rules_on_bounds():
     holds = cells({(0.5, 1): (100, 100), (0.5, 2): (100, 100), (1.0, 1): (60, 100), (1.0, 2): (100, 100)})
-    assert V.semiglobal_verdict(holds).verdict == V.HOLDS
+    assert VR.semiglobal_verdict(holds).verdict == V.HOLDS
     # 99/100 at the largest radius: 99 %, but its lower bound 0.946 < 0.95
     almost = cells({(0.5, 1): (100, 100), (0.5, 2): (100, 100), (1.0, 1): (60, 100), (1.0, 2): (99, 100)})
-    assert exact_ci(99, 100)[0] < 0.95 and V.semiglobal_verdict(almost).verdict == V.INCONCLUSIVE
+    assert exact_ci(99, 100)[0] < 0.95 and VR.semiglobal_verdict(almost).verdict == V.INCONCLUSIVE
     # the same success fractions from 20 runs per cell: nothing clears 0.95
     few = cells({(0.5, 1): (20, 20), (0.5, 2): (20, 20), (1.0, 1): (12, 20), (1.0, 2): (20, 20)})
-    v = V.semiglobal_verdict(few)
+    v = VR.semiglobal_verdict(few)
     assert v.verdict == V.INCONCLUSIVE and "20/20" in v.reason
     fails = cells({(0.5, 1): (100, 100), (0.5, 2): (100, 100), (1.0, 1): (60, 100), (1.0, 2): (20, 100)})
-    v = V.semiglobal_verdict(fails)
+    v = VR.semiglobal_verdict(fails)
     assert v.verdict == V.FAILS and v.numbers["hopeless"] == [1.0]
     # 6/10 then 2/10: the drop is not shown (upper bound of 2/10 is 0.56 > 0.26 - 0.05): inconclusive
     straddle = cells({(1.0, 1): (6, 10), (1.0, 2): (2, 10)})
     assert exact_ci(2, 10)[1] > exact_ci(6, 10)[0] - 0.05
-    assert V.semiglobal_verdict(straddle).verdict == V.INCONCLUSIVE
+    assert VR.semiglobal_verdict(straddle).verdict == V.INCONCLUSIVE
 
 
 def test_semiglobal_break_rule():
     broken = cells({(0.5, 1): (100, 100), (0.5, 2): (70, 100)})
-    v = V.semiglobal_verdict(broken)
+    v = VR.semiglobal_verdict(broken)
     assert v.verdict == V.INCONCLUSIVE and v.numbers["breaks"] == [0.5]
     slight = cells({(0.5, 1): (100, 100), (0.5, 2): (97, 100)})  # 0.97: upper bound 0.994 > 0.964 - 0.05
-    assert V.semiglobal_verdict(slight).numbers["breaks"] == []
+    assert VR.semiglobal_verdict(slight).numbers["breaks"] == []
 
 
 def test_certified_radius_per_gain_on_a_known_table():
@@ -157,12 +158,12 @@ def test_certified_radius_per_gain_on_a_known_table():
     edges = np.arange(9) * 0.25
     tab = runs.assign(radius=np.ceil(runs["e0"] / 0.25) * 0.25).groupby(["radius", "gain"]).agg(
         success=("success", "mean"), n=("success", "size"), k=("success", "sum")).reset_index()
-    v = V.semiglobal_verdict(tab, runs=runs, edges=edges)
+    v = VR.semiglobal_verdict(tab, runs=runs, edges=edges)
     assert exact_ci(190, 200)[0] < 0.95 <= exact_ci(200, 200)[0]
     assert v.numbers["certified_radius"] == {1.0: 1.0, 2.0: 2.0, 3.0: 0.5}
     assert "1: 1 rad" in v.reason and "2: 2 rad" in v.reason and "3: 0.5 rad" in v.reason
     few = runs[runs.index % 4 == 0]  # 50 runs per shell: no shell can clear 0.95, radius 0
-    assert V.semiglobal_verdict(tab, runs=few, edges=edges).numbers["certified_radius"][2.0] == 0.0
+    assert VR.semiglobal_verdict(tab, runs=few, edges=edges).numbers["certified_radius"][2.0] == 0.0
 
 
 # ---- the RoA figure ---------------------------------------------------------------------------------
@@ -172,7 +173,7 @@ def test_roa_cells_and_figure(tmp_path):
     rng = np.random.default_rng(1)
     x, y = rng.uniform(0, 2, 3000), rng.uniform(0, 1, 3000)
     success = x < 1.0
-    c = V.roa_cells(x, y, success, bins=4)
+    c = VR.roa_cells(x, y, success, bins=4)
     for r in c.itertuples():  # certified iff the exact lower bound clears 0.95
         assert r.certified == (r.n > 0 and exact_ci(r.k, r.n)[0] >= V.HOLD_FRACTION)
     assert c[c["x_hi"] <= 1.0]["certified"].all() and not c[c["x_lo"] >= 1.0]["certified"].any()

@@ -13,6 +13,7 @@ from click.testing import CliRunner
 from tiny_results import tiny_results
 
 from clx import _verdicts as V
+from clx import _verdicts_region as VR
 from clx._cli import main
 from clx._report import report
 from clx._report_inputs import MissingFactsError, load_folder
@@ -102,12 +103,12 @@ def test_stack_verdicts():
 
 def test_semiglobal_verdicts():
     rows = [dict(radius=r, gain=g, success=1.0, n=100) for r in (0.5, 1.0) for g in (1, 2)]
-    assert V.semiglobal_verdict(pd.DataFrame(rows)).verdict == V.HOLDS
+    assert VR.semiglobal_verdict(pd.DataFrame(rows)).verdict == V.HOLDS
     rows = [dict(radius=1.0, gain=1, success=0.6, n=100), dict(radius=1.0, gain=2, success=0.2, n=100),
             dict(radius=0.5, gain=1, success=1.0, n=100), dict(radius=0.5, gain=2, success=1.0, n=100)]
-    assert V.semiglobal_verdict(pd.DataFrame(rows)).verdict == V.FAILS
+    assert VR.semiglobal_verdict(pd.DataFrame(rows)).verdict == V.FAILS
     rows = [dict(radius=1.0, gain=1, success=0.2, n=10), dict(radius=1.0, gain=2, success=0.6, n=10)]
-    assert V.semiglobal_verdict(pd.DataFrame(rows)).verdict == V.INCONCLUSIVE
+    assert VR.semiglobal_verdict(pd.DataFrame(rows)).verdict == V.INCONCLUSIVE
 
 
 def test_combine():
@@ -221,7 +222,8 @@ def test_folder_without_facts_is_refused_with_the_way_to_redo_it(tiny, tmp_path)
 
 
 REPORT_MODULES = {"clx._report", "clx._report_inputs", "clx._report_analysis", "clx._report_text",
-                  "clx._report_sections", "clx._report_stack", "clx._plots", "clx._verdicts", "clx._experiment",
+                  "clx._report_sections", "clx._report_stack", "clx._plots", "clx._verdicts", "clx._verdicts_region",
+                  "clx._verdicts_corrected", "clx._experiment",
                   "clx._experiment.histograms", "clx._report_robustness", "clx._stats"}
 
 

@@ -9,6 +9,7 @@ import pytest
 
 import clx
 from clx import _verdicts as V
+from clx import _verdicts_corrected as VC
 from clx.experiments import ConfigError, load_config, report
 from tiny_results import ROOT, TINY
 
@@ -102,34 +103,34 @@ def star_table(n, *, meets_frac=1.0, seed=0):
 
 
 def test_theta_star_convergence_rule():
-    holds = V.theta_star_convergence_verdict(*V.count(V.theta_star_convergence_mask(star_table(200))))
+    holds = VC.theta_star_convergence_verdict(*VC.count(VC.theta_star_convergence_mask(star_table(200))))
     assert holds.verdict == V.HOLDS
     failing = star_table(200, meets_frac=0.7)
-    fails = V.theta_star_convergence_verdict(*V.count(V.theta_star_convergence_mask(failing)))
+    fails = VC.theta_star_convergence_verdict(*VC.count(VC.theta_star_convergence_mask(failing)))
     assert fails.verdict == V.FAILS
-    small = V.theta_star_convergence_verdict(*V.count(V.theta_star_convergence_mask(star_table(8))))
+    small = VC.theta_star_convergence_verdict(*VC.count(VC.theta_star_convergence_mask(star_table(8))))
     assert small.verdict == V.INCONCLUSIVE  # 8 of 8: the 95 % lower bound is only 0.63
     bound_broken = star_table(200)
     bound_broken["certified_rate_star"] = -0.1
-    assert V.theta_star_convergence_verdict(*V.count(V.theta_star_convergence_mask(bound_broken))).verdict == V.FAILS
+    assert VC.theta_star_convergence_verdict(*VC.count(VC.theta_star_convergence_mask(bound_broken))).verdict == V.FAILS
 
 
 def test_ultimate_bound_rule():
-    assert V.ultimate_bound_verdict(*V.count(V.ultimate_bound_mask(star_table(200)))).verdict == V.HOLDS
-    assert V.ultimate_bound_verdict(*V.count(V.ultimate_bound_mask(star_table(200, meets_frac=0.8)))).verdict == V.FAILS
+    assert VC.ultimate_bound_verdict(*VC.count(VC.ultimate_bound_mask(star_table(200)))).verdict == V.HOLDS
+    assert VC.ultimate_bound_verdict(*VC.count(VC.ultimate_bound_mask(star_table(200, meets_frac=0.8)))).verdict == V.FAILS
     singular = star_table(200)
     singular["ultimate_bound"] = np.nan  # A singular: the bound is not established
-    assert V.ultimate_bound_verdict(*V.count(V.ultimate_bound_mask(singular))).verdict == V.FAILS
+    assert VC.ultimate_bound_verdict(*VC.count(VC.ultimate_bound_mask(singular))).verdict == V.FAILS
 
 
 def test_recovery_rule():
     def v(verdict):
         return V.Verdict("b", verdict, "r", "c")
 
-    assert V.recovery_verdict([v(V.HOLDS), v(V.HOLDS)]).verdict == V.HOLDS
-    assert V.recovery_verdict([v(V.HOLDS), v(V.FAILS)]).verdict == V.FAILS
-    assert V.recovery_verdict([v(V.HOLDS), v(V.INCONCLUSIVE)]).verdict == V.INCONCLUSIVE
-    assert V.recovery_verdict([]).verdict == V.INCONCLUSIVE
+    assert VC.recovery_verdict([v(V.HOLDS), v(V.HOLDS)]).verdict == V.HOLDS
+    assert VC.recovery_verdict([v(V.HOLDS), v(V.FAILS)]).verdict == V.FAILS
+    assert VC.recovery_verdict([v(V.HOLDS), v(V.INCONCLUSIVE)]).verdict == V.INCONCLUSIVE
+    assert VC.recovery_verdict([]).verdict == V.INCONCLUSIVE
 
 
 # ---- the report's two sections on tiny folders --------------------------------------------------------

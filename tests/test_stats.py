@@ -73,6 +73,8 @@ def test_fraction_ci_counts_nan_as_not_met():
     out = S.fraction_ci(pd.Series([True, False, None, True], dtype=object))
     assert (out["k"], out["n"]) == (2, 4)
     assert (out["ci_lo"], out["ci_hi"]) == S.binomial_ci(2, 4)
+    floats = S.fraction_ci(np.array([1.0, np.nan, 0.0, 1.0]))  # a float NaN too (astype(bool) would say True)
+    assert (floats["k"], floats["n"]) == (2, 4)
 
 
 def test_chernoff_sample_size_by_hand():
