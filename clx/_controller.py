@@ -11,7 +11,7 @@ from typing import ClassVar
 import equinox as eqx
 import jax.numpy as jnp
 
-from ._misc import affine, as_float_array, check_dim, check_gain, gain_apply, gain_eig_range, gain_matrix
+from ._misc import as_float_array, check_dim, check_gain, gain_apply, gain_eig_range, gain_matrix, polynomial
 from ._stack import CLTerm
 from ._types import Array, JointVector, ParamVector, Regressor, Scalar
 
@@ -153,7 +153,7 @@ class AbstractGradientCL(AbstractController):
         """``(tau, th')`` of the gradient + CL law at the estimate ``theta_hat``."""
         e, r = self._errors(meas, des)
         x_norm = jnp.sqrt(jnp.sum(e**2) + jnp.sum(r**2))
-        damping = self.kn1 * affine(self.rho2, x_norm) ** 2 + self.kn2 * (
+        damping = self.kn1 * polynomial(self.rho2, x_norm) ** 2 + self.kn2 * (
             self.k_theta * cl.size * cl.lambda_d * cl.rho_bar
         ) ** 2
         tau = des.Yd @ theta_hat + self.kp * e + self.kr * r + damping * r
@@ -166,7 +166,7 @@ class AbstractGradientCL(AbstractController):
 
     def record_value(self, meas, des):
         e, r = self._errors(meas, des)
-        return affine(self.rho1, jnp.sqrt(jnp.sum(e**2) + jnp.sum(r**2)))
+        return polynomial(self.rho1, jnp.sqrt(jnp.sum(e**2) + jnp.sum(r**2)))
 
     def kappa(self, m1, m2, n, p):
         return _kappa(self.kp, n, _inverse_range(self.gamma, p), m1, m2)

@@ -62,8 +62,9 @@ def gain_eig_range(gain: Array, dim: int) -> tuple[Array, Array]:
     return eig[0], eig[-1]
 
 
-def affine(coefficients: Array, s: Array) -> Array:
-    """Bounding function rho(s) = c0 + c1 s + c2 s^2 + ... (default affine)."""
+def polynomial(coefficients: Array, s: Array) -> Array:
+    """``c0 + c1 s + c2 s^2 + ...`` (coefficients lowest order first): the bounding functions
+    ``rho(s)`` (default ``(1, 1)``, the affine ``1 + s``)."""
     return jnp.polyval(coefficients[::-1], s)
 
 
