@@ -18,8 +18,8 @@ import jax.tree_util as jtu
 import numpy as np
 
 import clx
-from clx._controller import Filters
-from clx._simulate import ClosedLoopState, measure
+from clx import ClosedLoopState, measure
+from clx.controllers import Filters
 
 
 def rk4_run(system, controller, trajectory, stack, q0, theta_hat0, *, t1: float, h: float):

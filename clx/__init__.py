@@ -11,6 +11,7 @@ from ._simulate import (
     closed_loop_linear_part as closed_loop_linear_part,
     closed_loop_vector_field as closed_loop_vector_field,
     desired as desired,
+    measure as measure,
     simulate as simulate,
 )
 from ._solver import (
