@@ -79,6 +79,23 @@ def _recovery_folders(rep: Writer):
     return [f for f in rep.folders if f.experiment in ("baseline", "rates") and (f.refreshed or f.controller == "icl")]
 
 
+def _corrected_claim(rep: Writer, folders, heading, criterion, mask_of, verdict_of, columns, evidence_of, title,
+                     claim):
+    """One counted corrected claim: its criterion, a row per batch (``evidence_of(ok runs)`` under
+    ``columns``) with the batch's verdict from ``verdict_of(*count(mask_of(df)))``, and the
+    combined verdict."""
+    rep.w(heading, "", f"**Criterion.** {criterion}", "")
+    verdicts, rows = [], []
+    for f in folders:
+        mask = mask_of(f.df)
+        v = verdict_of(*VC.count(mask), claim=f.label)
+        verdicts.append(v)
+        rows.append([f.label, f.controller, len(f.df), pct(mask.mean()), *evidence_of(ok_rows(f.df)), v.verdict])
+    if rows:
+        rep.w(md_table(["batch", "controller", "runs", "meet", *columns, "verdict"], rows), "")
+    rep.verdict(title, V.combine(claim, verdicts))
+
+
 def what_holds(rep: Writer):
     rep.w("## What does hold: the corrected claims (SPEC section 7)", "",
           "With a fixed desired-state stack the estimate settles at the CL term's fixed point "
@@ -86,41 +103,27 @@ def what_holds(rep: Writer):
           "with its criterion fixed in `clx/_verdicts_corrected.py` before the runs:", "")
     folders = _corrected_folders(rep)
 
-    rep.w("### 1. Exponential convergence to theta* once the stack is complete", "",
-          f"**Criterion.** {VC.THETA_STAR_CRITERION}", "")
-    verdicts, rows = [], []
-    for f in folders:
-        mask = VC.theta_star_convergence_mask(f.df)
-        v = VC.theta_star_convergence_verdict(*VC.count(mask), claim=f.label)
-        verdicts.append(v)
-        ok = ok_rows(f.df)
-        rows.append([f.label, f.controller, len(f.df), pct(mask.mean()), fmt(percentile(ok["theta_star_error_final"], 50)),
-                     fmt(percentile(ok["theta_star_tol"], 50)), pct(np.isfinite(ok["t_reach_star"]).mean() if len(ok) else None),
-                     fmt(percentile(ok["t_reach_star"], 50)), fmt(percentile(ok["rate_reach_star"], 50)),
-                     fmt(percentile(ok["rate_theta_star"], 50)), fmt(percentile(ok["certified_rate_star"], 50)),
-                     v.verdict])
-    if rows:
-        rep.w(md_table(["batch", "controller", "runs", "meet", "median |theta_hat(t1) - theta*|", "tolerance",
-                        "reached", "median t_reach (s)", "median rate to tol", "median rate fitted on [t_c, t1]",
-                        "median certified c about theta*", "verdict"], rows), "")
-    rep.verdict("Corrected claim 1: theta_hat -> theta* exponentially", V.combine("theta_star", verdicts))
+    _corrected_claim(
+        rep, folders, "### 1. Exponential convergence to theta* once the stack is complete",
+        VC.THETA_STAR_CRITERION, VC.theta_star_convergence_mask, VC.theta_star_convergence_verdict,
+        ["median |theta_hat(t1) - theta*|", "tolerance", "reached", "median t_reach (s)", "median rate to tol",
+         "median rate fitted on [t_c, t1]", "median certified c about theta*"],
+        lambda ok: [fmt(percentile(ok["theta_star_error_final"], 50)), fmt(percentile(ok["theta_star_tol"], 50)),
+                    pct(np.isfinite(ok["t_reach_star"]).mean() if len(ok) else None),
+                    fmt(percentile(ok["t_reach_star"], 50)), fmt(percentile(ok["rate_reach_star"], 50)),
+                    fmt(percentile(ok["rate_theta_star"], 50)), fmt(percentile(ok["certified_rate_star"], 50))],
+        "Corrected claim 1: theta_hat -> theta* exponentially", "theta_star")
 
-    rep.w("### 2. Ultimate bound |theta - theta*| <= ||A^-1|| sum |Y_i| |Omega_i|", "",
-          f"**Criterion.** {VC.ULTIMATE_BOUND_CRITERION}", "")
-    verdicts, rows = [], []
-    for f in folders:
-        mask = VC.ultimate_bound_mask(f.df)
-        v = VC.ultimate_bound_verdict(*VC.count(mask), claim=f.label)
-        verdicts.append(v)
-        ok = ok_rows(f.df)
+    def bound_evidence(ok):
         ratio = ok["theta_star_floor"] / ok["ultimate_bound"]
-        rows.append([f.label, f.controller, len(f.df), pct(mask.mean()), fmt(percentile(ok["theta_star_floor"], 50)),
-                     fmt(percentile(ok["ultimate_bound"], 50)), fmt(percentile(ratio, 50)), fmt(percentile(ratio, 95)),
-                     v.verdict])
-    if rows:
-        rep.w(md_table(["batch", "controller", "runs", "meet", "median |theta - theta*|", "median bound",
-                        "median ratio", "95 % ratio", "verdict"], rows), "")
-    rep.verdict("Corrected claim 2: ultimate bound on |theta - theta*|", V.combine("ultimate_bound", verdicts))
+        return [fmt(percentile(ok["theta_star_floor"], 50)), fmt(percentile(ok["ultimate_bound"], 50)),
+                fmt(percentile(ratio, 50)), fmt(percentile(ratio, 95))]
+
+    _corrected_claim(
+        rep, folders, "### 2. Ultimate bound |theta - theta*| <= ||A^-1|| sum |Y_i| |Omega_i|",
+        VC.ULTIMATE_BOUND_CRITERION, VC.ultimate_bound_mask, VC.ultimate_bound_verdict,
+        ["median |theta - theta*|", "median bound", "median ratio", "95 % ratio"], bound_evidence,
+        "Corrected claim 2: ultimate bound on |theta - theta*|", "ultimate_bound")
 
     rep.w("### 3. Recovery with a refreshed or an actual-state stack", "", f"**Criterion.** {VC.RECOVERY_CRITERION}", "")
     verdicts, rows = [], []
