@@ -22,13 +22,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._controller import AbstractController, AbstractGradientCL, Measurement, _inverse_range, _kappa
+from ._controller import (AbstractController, AbstractGradientCL, Measurement, _AbstractEstimateStateGradientCL,
+                          _inverse_range, _kappa)
 from ._misc import as_float_array, check_dim, check_gain, gain_apply, gain_matrix, is_concrete
 from ._system import AbstractSystem
 from ._types import Array, JointVector, ParamVector, Regressor
 
 
-class NoCL(AbstractGradientCL):
+class NoCL(_AbstractEstimateStateGradientCL):
     """Gradient adaptive law without concurrent learning (DCAL-style, desired regressor).
 
     It is ``FSFB`` with ``k_theta = 0``::
@@ -58,21 +59,6 @@ class NoCL(AbstractGradientCL):
     def __check_init__(self):
         if is_concrete(self.k_theta) and np.any(np.asarray(self.k_theta) != 0):
             raise ValueError(f"NoCL is FSFB with k_theta = 0; got k_theta={np.asarray(self.k_theta).tolist()}")
-
-    def check_dims(self, n, p):
-        self._check_gain_dims(n, p)
-
-    def init(self, meas, des, theta_hat0):
-        return theta_hat0
-
-    def theta_hat(self, state, meas, des):
-        return state
-
-    def control(self, t, state, meas, des, filters, cl):
-        return self._law(state, meas, des, cl)
-
-    def error_vector(self, state, q, dq, des, theta):
-        return self._error_vector(state, q, dq, des, theta)
 
 
 class SlotineLi(AbstractController):

@@ -172,7 +172,27 @@ class AbstractGradientCL(AbstractController):
         return _kappa(self.kp, n, _inverse_range(self.gamma, p), m1, m2)
 
 
-class FSFB(AbstractGradientCL):
+class _AbstractEstimateStateGradientCL(AbstractGradientCL):
+    """What ``FSFB`` and ``NoCL`` share: the law's internal state is the estimate ``theta_hat``
+    itself (``ICL`` carries filter states beside it)."""
+
+    def check_dims(self, n, p):
+        self._check_gain_dims(n, p)
+
+    def init(self, meas, des, theta_hat0):
+        return theta_hat0
+
+    def theta_hat(self, state, meas, des):
+        return state
+
+    def control(self, t, state, meas, des, filters, cl):
+        return self._law(state, meas, des, cl)
+
+    def error_vector(self, state, q, dq, des, theta):
+        return self._error_vector(state, q, dq, des, theta)
+
+
+class FSFB(_AbstractEstimateStateGradientCL):
     """Theorem 1: full-state feedback, gradient + concurrent learning (DCAL-style regressor).
 
     ``r = e' + alpha e``; ``tau = Y_d th + K_p e + K_r r + v_r``;
@@ -195,23 +215,8 @@ class FSFB(AbstractGradientCL):
 
     theorem: ClassVar[str | None] = "thm1"
 
-    def check_dims(self, n, p):
-        self._check_gain_dims(n, p)
-
-    def init(self, meas, des, theta_hat0):
-        return theta_hat0
-
-    def theta_hat(self, state, meas, des):
-        return state
-
     def cl_gain(self, state):
         return gain_matrix(self.gamma, state.shape[-1])
-
-    def control(self, t, state, meas, des, filters, cl):
-        return self._law(state, meas, des, cl)
-
-    def error_vector(self, state, q, dq, des, theta):
-        return self._error_vector(state, q, dq, des, theta)
 
 
 class SurrogateState(eqx.Module):
