@@ -106,3 +106,15 @@ def some_cl_term(system, trajectory, beta, seed=0):
     U = jax.random.normal(jax.random.PRNGKey(seed), memory.U.shape)
     memory = clx.StackMemory(Y=Y, U=U, rho=memory.rho, recorded=memory.recorded.at[0, :12].set(True))
     return clx.CLTerm.from_memory(memory)
+
+
+class AbstractEstimateStateLaw(clx.controllers.AbstractController):
+    """A test law whose internal state is the estimate itself (``init`` and ``theta_hat`` pass it
+    through); the final law supplies the fields, ``uses_velocity``, ``control``, ``error_vector``
+    and ``kappa``."""
+
+    def init(self, meas, des, theta_hat0):
+        return theta_hat0
+
+    def theta_hat(self, state, meas, des):
+        return state

@@ -13,7 +13,7 @@ import pytest
 import scipy.linalg
 
 import clx
-from helpers import default_setup
+from helpers import AbstractEstimateStateLaw, default_setup
 
 G = jnp.array([[2.0, 0.3, 0.0], [0.3, 1.0, 0.1], [0.0, 0.1, 0.5]])
 A = jnp.array([[5.0, 1.0, 0.0], [1.0, 2.0, 0.5], [0.0, 0.5, 1.0]])
@@ -110,19 +110,13 @@ def test_agrees_with_tsit5_at_tight_tolerance(name):
     np.testing.assert_allclose(sol.stack_U, ref.stack_U, rtol=0, atol=1e-7)
 
 
-class _PDOnly(clx.controllers.AbstractController):
+class _PDOnly(AbstractEstimateStateLaw):
     """A law that exposes no CL structure (``cl_gain`` keeps its default ``None``): PD plus a
     gradient estimate with the CL term, so the structured solver must run it explicitly."""
 
     beta: jax.Array = eqx.field(converter=jnp.asarray, default=5.0)
     k_theta: jax.Array = eqx.field(converter=jnp.asarray, default=1.0)
     uses_velocity: ClassVar[bool] = True
-
-    def init(self, meas, des, theta_hat0):
-        return theta_hat0
-
-    def theta_hat(self, state, meas, des):
-        return state
 
     def control(self, t, state, meas, des, filters, cl):
         e, de = des.qd - meas.q, des.dqd - meas.dq

@@ -18,6 +18,7 @@ import pytest
 
 import clx
 from clx._user import UserCodeError, check_user_controller, check_user_trajectory, load_user_controller
+from helpers import AbstractEstimateStateLaw
 
 EXAMPLES = pathlib.Path(__file__).resolve().parent.parent / "examples"
 T1, N_SAVE = 3.0, 31
@@ -187,16 +188,10 @@ class ConcreteOnlyProbe(_ProbeBase):
             raise ValueError("gain must be positive")
 
 
-class NoKappa(clx.controllers.AbstractController):
+class NoKappa(AbstractEstimateStateLaw):
     beta: float = 5.0
     k_theta: float = 0.0
     uses_velocity: ClassVar[bool] = True
-
-    def init(self, meas, des, theta_hat0):
-        return theta_hat0
-
-    def theta_hat(self, state, meas, des):
-        return state
 
     def control(self, t, state, meas, des, filters, cl):
         return des.Yd @ state, jnp.zeros_like(state)
