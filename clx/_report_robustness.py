@@ -1,6 +1,6 @@
 """The report's sections on SPEC section 7: "Robustness" (tracking error, parameter floor and
 distance to ``theta*`` against each robustness input's level, per law) and "What does hold" (the
-three corrected claims, each with its verdict from ``clx._verdicts`` and its evidence).
+three corrected claims, each with its verdict from ``clx._verdicts_corrected`` and its evidence).
 
 Robustness folders are those whose summary has the level columns of a ``perturbation`` section;
 each input's table takes the rows where every *other* input is off (one input at a time)."""
@@ -12,6 +12,7 @@ import pandas as pd
 
 from . import _plots as P
 from . import _verdicts as V
+from . import _verdicts_corrected as VC
 from ._report_analysis import ok_rows, percentile
 from ._report_text import Writer, fmt, md_table, pct
 
@@ -78,50 +79,53 @@ def _recovery_folders(rep: Writer):
     return [f for f in rep.folders if f.experiment in ("baseline", "rates") and (f.refreshed or f.controller == "icl")]
 
 
+def _corrected_claim(rep: Writer, folders, heading, criterion, mask_of, verdict_of, columns, evidence_of, title,
+                     claim):
+    """One counted corrected claim: its criterion, a row per batch (``evidence_of(ok runs)`` under
+    ``columns``) with the batch's verdict from ``verdict_of(*count(mask_of(df)))``, and the
+    combined verdict."""
+    rep.w(heading, "", f"**Criterion.** {criterion}", "")
+    verdicts, rows = [], []
+    for f in folders:
+        mask = mask_of(f.df)
+        v = verdict_of(*VC.count(mask), claim=f.label)
+        verdicts.append(v)
+        rows.append([f.label, f.controller, len(f.df), pct(mask.mean()), *evidence_of(ok_rows(f.df)), v.verdict])
+    if rows:
+        rep.w(md_table(["batch", "controller", "runs", "meet", *columns, "verdict"], rows), "")
+    rep.verdict(title, V.combine(claim, verdicts))
+
+
 def what_holds(rep: Writer):
     rep.w("## What does hold: the corrected claims (SPEC section 7)", "",
           "With a fixed desired-state stack the estimate settles at the CL term's fixed point "
           "`theta* = A^-1 b = theta + A^-1 sum_i Y_i^T Omega_i`, not at `theta`. The claims tested in its place, each "
-          "with its criterion fixed in `clx/_verdicts.py` before the runs:", "")
+          "with its criterion fixed in `clx/_verdicts_corrected.py` before the runs:", "")
     folders = _corrected_folders(rep)
 
-    rep.w("### 1. Exponential convergence to theta* once the stack is complete", "",
-          f"**Criterion.** {V.THETA_STAR_CRITERION}", "")
-    verdicts, rows = [], []
-    for f in folders:
-        mask = V.theta_star_convergence_mask(f.df)
-        v = V.theta_star_convergence_verdict(*V.count(mask), claim=f.label)
-        verdicts.append(v)
-        ok = ok_rows(f.df)
-        rows.append([f.label, f.controller, len(f.df), pct(mask.mean()), fmt(percentile(ok["theta_star_error_final"], 50)),
-                     fmt(percentile(ok["theta_star_tol"], 50)), pct(np.isfinite(ok["t_reach_star"]).mean() if len(ok) else None),
-                     fmt(percentile(ok["t_reach_star"], 50)), fmt(percentile(ok["rate_reach_star"], 50)),
-                     fmt(percentile(ok["rate_theta_star"], 50)), fmt(percentile(ok["certified_rate_star"], 50)),
-                     v.verdict])
-    if rows:
-        rep.w(md_table(["batch", "controller", "runs", "meet", "median |theta_hat(t1) - theta*|", "tolerance",
-                        "reached", "median t_reach (s)", "median rate to tol", "median rate fitted on [t_c, t1]",
-                        "median certified c about theta*", "verdict"], rows), "")
-    rep.verdict("Corrected claim 1: theta_hat -> theta* exponentially", V.combine("theta_star", verdicts))
+    _corrected_claim(
+        rep, folders, "### 1. Exponential convergence to theta* once the stack is complete",
+        VC.THETA_STAR_CRITERION, VC.theta_star_convergence_mask, VC.theta_star_convergence_verdict,
+        ["median |theta_hat(t1) - theta*|", "tolerance", "reached", "median t_reach (s)", "median rate to tol",
+         "median rate fitted on [t_c, t1]", "median certified c about theta*"],
+        lambda ok: [fmt(percentile(ok["theta_star_error_final"], 50)), fmt(percentile(ok["theta_star_tol"], 50)),
+                    pct(np.isfinite(ok["t_reach_star"]).mean() if len(ok) else None),
+                    fmt(percentile(ok["t_reach_star"], 50)), fmt(percentile(ok["rate_reach_star"], 50)),
+                    fmt(percentile(ok["rate_theta_star"], 50)), fmt(percentile(ok["certified_rate_star"], 50))],
+        "Corrected claim 1: theta_hat -> theta* exponentially", "theta_star")
 
-    rep.w("### 2. Ultimate bound |theta - theta*| <= ||A^-1|| sum |Y_i| |Omega_i|", "",
-          f"**Criterion.** {V.ULTIMATE_BOUND_CRITERION}", "")
-    verdicts, rows = [], []
-    for f in folders:
-        mask = V.ultimate_bound_mask(f.df)
-        v = V.ultimate_bound_verdict(*V.count(mask), claim=f.label)
-        verdicts.append(v)
-        ok = ok_rows(f.df)
+    def bound_evidence(ok):
         ratio = ok["theta_star_floor"] / ok["ultimate_bound"]
-        rows.append([f.label, f.controller, len(f.df), pct(mask.mean()), fmt(percentile(ok["theta_star_floor"], 50)),
-                     fmt(percentile(ok["ultimate_bound"], 50)), fmt(percentile(ratio, 50)), fmt(percentile(ratio, 95)),
-                     v.verdict])
-    if rows:
-        rep.w(md_table(["batch", "controller", "runs", "meet", "median |theta - theta*|", "median bound",
-                        "median ratio", "95 % ratio", "verdict"], rows), "")
-    rep.verdict("Corrected claim 2: ultimate bound on |theta - theta*|", V.combine("ultimate_bound", verdicts))
+        return [fmt(percentile(ok["theta_star_floor"], 50)), fmt(percentile(ok["ultimate_bound"], 50)),
+                fmt(percentile(ratio, 50)), fmt(percentile(ratio, 95))]
 
-    rep.w("### 3. Recovery with a refreshed or an actual-state stack", "", f"**Criterion.** {V.RECOVERY_CRITERION}", "")
+    _corrected_claim(
+        rep, folders, "### 2. Ultimate bound |theta - theta*| <= ||A^-1|| sum |Y_i| |Omega_i|",
+        VC.ULTIMATE_BOUND_CRITERION, VC.ultimate_bound_mask, VC.ultimate_bound_verdict,
+        ["median |theta - theta*|", "median bound", "median ratio", "95 % ratio"], bound_evidence,
+        "Corrected claim 2: ultimate bound on |theta - theta*|", "ultimate_bound")
+
+    rep.w("### 3. Recovery with a refreshed or an actual-state stack", "", f"**Criterion.** {VC.RECOVERY_CRITERION}", "")
     verdicts, rows = [], []
     for f in _recovery_folders(rep):
         v = V.exponential_verdict(f.df, f.df["stalled"], claim=f.label, in_hypotheses=bool(f.meta.get("in_hypotheses")))
@@ -133,4 +137,4 @@ def what_holds(rep: Writer):
     if rows:
         rep.w(md_table(["batch", "controller", "stack", "runs", "median theta_tilde(t1)/theta", "median rate_theta",
                         "converged", "verdict"], rows), "")
-    rep.verdict("Corrected claim 3: recovery of theta_tilde -> 0", V.recovery_verdict(verdicts))
+    rep.verdict("Corrected claim 3: recovery of theta_tilde -> 0", VC.recovery_verdict(verdicts))
