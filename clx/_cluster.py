@@ -49,7 +49,9 @@ from ._experiment.measure import batch_function, compile_batch
 from ._experiment.merge import merge_results
 from ._experiment.runner import default_out, run_chunk
 from ._experiment.sampling import make_plan
-from ._experiment.store import atomic_write_text, chunk_done, chunk_path, pending_chunks, prepare_folder
+from ._experiment.runner import verify_chunks
+from ._experiment.store import (atomic_write_text, chunk_done, chunk_path, discard_chunk, done_chunks, pending_chunks,
+                                prepare_folder, verify_chunk)
 
 __all__ = ["ChunksFailed", "ClusterSpecError", "compute_chunk", "connect", "parse_cluster", "run_cluster"]
 
@@ -254,7 +256,9 @@ def compute_chunk(config: dict, out: str, c: int) -> dict:
     The plan and its compiled program are kept for the worker's later chunks."""
     _setup_worker()
     if chunk_done(out, c):
-        return dict(_read_stats(out, c), already_done=True, compile_time_s=0.0)
+        if verify_chunk(out, c) is None:
+            return dict(_read_stats(out, c), already_done=True, compile_time_s=0.0)
+        discard_chunk(out, c)  # its files do not match its index: computed again
     cfg = load_config(config)
     key = (cfg.fingerprint(), out)
     if key not in _PLANS:
@@ -338,8 +342,9 @@ def run_cluster(config_or_path, out=None, *, cluster, overrides=(), progress: bo
     out = (pathlib.Path(out) if out is not None else default_out(config)).expanduser().resolve()
     plan = make_plan(config, out)
     prepare_folder(plan)
-    todo = pending_chunks(plan)
     say = (lambda *a: print(*a, file=sys.stderr, flush=True)) if progress else (lambda *a: None)
+    verify_chunks(out, sorted(done_chunks(out)), lambda line: print(line, file=sys.stderr, flush=True))
+    todo = pending_chunks(plan)
     say(f"clx: {config.name}: {plan.n_total} samples in {plan.n_chunks} chunks of {plan.chunk_size} -> {out}")
     if len(todo) < plan.n_chunks:
         say(f"clx: resuming: {plan.n_chunks - len(todo)} of {plan.n_chunks} chunks already done")
@@ -373,7 +378,8 @@ def run_cluster(config_or_path, out=None, *, cluster, overrides=(), progress: bo
         session.update(wall_s=wall, failed_chunks=sorted(failed), finished=_now(),
                        samples_per_s=session["samples_computed"] / wall if wall > 0 else None,
                        peak_rss_mb=max([w["peak_rss_mb"] for w in session["workers"].values()] + [peak_rss_mb()]))
-        stamp = time.strftime("%Y%m%d-%H%M%S") + f"-{uuid.uuid4().hex[:6]}"
+        # microseconds first, so that sessions sort in time order even within one second
+        stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S-%f") + f"-{uuid.uuid4().hex[:6]}"
         atomic_write_text(out / "sessions" / f"{stamp}-cluster.json", json.dumps(session, indent=2, default=str))
     if failed:
         raise ChunksFailed(out, failed)

@@ -5,6 +5,11 @@ import os
 if "xla_cpu_multi_thread_eigen" not in os.environ.get("XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_cpu_multi_thread_eigen=false").strip()
 
+# The persistent compilation cache stays off in the test process unless a test turns it on for its own
+# folder (test_cluster): one cache write segfaulted inside jaxlib's executable serialisation during a
+# full run here (jax 0.10.2), and the tests compile the same programs in-process anyway.
+os.environ.setdefault("CLX_CACHE_DIR", "off")
+
 import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)

@@ -283,6 +283,7 @@ def test_montecarlo_config_runs(config, n, tmp_path):
     _assert_ok(folder, n)
 
 
+@pytest.mark.slow  # long: the default run stays under 10 minutes on 2 cores
 def test_user_arm_from_a_file_runs_through_clx_run(tmp_path):
     from click.testing import CliRunner
 

@@ -293,6 +293,7 @@ THREE_LINK = dict(name="mc-three-link", seed=1, n_samples=3, t1=0.4, system={"na
                   solver={"max_steps": 2000}, output={"n_save": 3, "n_trajectories": 0, "plots": False})
 
 
+@pytest.mark.slow  # long: the default run stays under 10 minutes on 2 cores
 def test_three_link_m1_m2_kappa_are_the_theorem_constants_whatever_the_chunk(tmp_path):
     """n = 3 (configurations off a grid): each row's m1, m2 and kappa equal
     ``clx.systems.inertia_bounds`` / ``clx.theorem_constant`` of that row's plant, in runs with

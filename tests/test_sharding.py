@@ -60,6 +60,7 @@ SIMULATE = """
 """
 
 
+@pytest.mark.slow  # long: the default run stays under 10 minutes on 2 cores
 @pytest.mark.parametrize("nruns", [7])  # 7 runs on 2 devices: padded to 8, the padding dropped
 def test_sharded_vmap_of_simulate_equals_one_device(nruns):
     out = run_with_devices(SIMULATE.replace("NRUNS", str(nruns)))

@@ -78,6 +78,7 @@ def test_divergence_bound_is_configurable():
     assert clx.STATUS_NAMES[int(sol.status)] == "diverged"
 
 
+@pytest.mark.slow  # long: the default run stays under 10 minutes on 2 cores
 def test_gradient_of_final_error_wrt_gain_matches_finite_difference():
     system, traj, stack = default_setup()
 

@@ -94,7 +94,8 @@ def _run(ctrl, solver, t1=6.0, rtol=1e-10, q0=(0.4, -0.3), **kw):
 
 
 @pytest.mark.parametrize(
-    "name", ["FSFB", "OFBGradient", "OFBComposite", pytest.param("NoCL", marks=pytest.mark.slow),
+    "name", ["FSFB", pytest.param("OFBGradient", marks=pytest.mark.slow), pytest.param("OFBComposite", marks=pytest.mark.slow),
+             pytest.param("NoCL", marks=pytest.mark.slow),
              pytest.param("SlotineLi", marks=pytest.mark.slow), pytest.param("ICL", marks=pytest.mark.slow)]
 )
 def test_agrees_with_tsit5_at_tight_tolerance(name):
@@ -159,6 +160,7 @@ def test_damping_gains_at_ten_times_their_bounds_run_to_t1():
     assert clx.STATUS_NAMES[int(sol.status)] == "ok"
 
 
+@pytest.mark.slow  # long: the default run stays under 10 minutes on 2 cores
 def test_vmap_of_runs_equals_single_runs():
     q0s = jnp.array([[0.4, -0.3], [-0.2, 0.5], [0.1, 0.1]])
     run = lambda q0: _run(clx.controllers.OFBComposite(), "kencarp5", t1=6.0, rtol=1e-6, q0=q0)

@@ -105,6 +105,7 @@ def test_user_trajectory_equal_to_sinusoid_ramp_gives_the_same_run(sigma_single)
     _assert_same_runs(builtin_run, user_run)
 
 
+@pytest.mark.slow  # long: the default run stays under 10 minutes on 2 cores
 def test_memory_cl_runs_vmapped_and_its_memory_is_the_weighted_integral():
     traj = clx.trajectories.MultiSine(amplitude=[[0.5, 0.3], [0.6, 0.3]], frequency=[[1.0, 2.3], [1.3, 3.1]])
     law = check_user_controller(memory_cl.MemoryCL, {"forgetting": 0.5}, SYSTEM, traj, sampled=["forgetting"])
