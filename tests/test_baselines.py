@@ -215,7 +215,8 @@ def test_baseline_torque_uses_velocity(ctrl):
     assert float(jnp.max(jnp.abs(jac))) > 1.0
 
 
-@pytest.mark.parametrize("ctrl", _baselines()[1:], ids=lambda c: type(c).__name__)
+@pytest.mark.parametrize("ctrl", [pytest.param(c, marks=pytest.mark.slow) if type(c).__name__ in ("SlotineLi", "ICL") else c
+                                  for c in _baselines()[1:]], ids=lambda c: type(c).__name__)  # long ones behind slow
 def test_vmap_equals_single_runs(ctrl):
     """(NoCL is FSFB, whose vmap test_simulate checks, and equals it above.)"""
     q0s = jax.random.uniform(jax.random.PRNGKey(0), (3, 2), minval=-0.6, maxval=0.6)

@@ -9,7 +9,8 @@ from helpers import default_setup
 CONTROLLERS = [clx.controllers.FSFB, clx.controllers.OFBGradient, clx.controllers.OFBComposite]
 
 
-@pytest.mark.parametrize("make", CONTROLLERS)
+# FSFB in the default run; the OFB laws' vmap checks are long and behind slow
+@pytest.mark.parametrize("make", [CONTROLLERS[0]] + [pytest.param(c, marks=pytest.mark.slow) for c in CONTROLLERS[1:]])
 def test_vmap_equals_single_runs(make):
     system, traj, stack = default_setup()
     ctrl = make()
