@@ -74,26 +74,24 @@ class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", arbitrary_types_allowed=True, allow_inf_nan=False)
 
 
-class SystemConfig(BaseModel):
+class _NamedSection(BaseModel):
+    """A section naming a built-in or a ``module`` file's class/factory, plus keyword overrides."""
+
+    model_config = ConfigDict(extra="allow", allow_inf_nan=False)
+    name: str | None = None
+    module: str | None = None
+
+    @property
+    def overrides(self) -> dict:
+        return dict(self.model_extra or {})
+
+
+class SystemConfig(_NamedSection):
     """``name`` (registered, or the attribute of ``module``) plus keyword overrides of the system."""
 
-    model_config = ConfigDict(extra="allow", allow_inf_nan=False)
-    name: str | None = None
-    module: str | None = None
 
-    @property
-    def overrides(self) -> dict:
-        return dict(self.model_extra or {})
-
-
-class TrajectoryConfig(BaseModel):
-    model_config = ConfigDict(extra="allow", allow_inf_nan=False)
-    name: str | None = None
-    module: str | None = None
-
-    @property
-    def overrides(self) -> dict:
-        return dict(self.model_extra or {})
+class TrajectoryConfig(_NamedSection):
+    """``name`` (registered, or the attribute of ``module``) plus the trajectory's parameters."""
 
 
 class ControllerConfig(_Strict):
