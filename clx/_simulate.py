@@ -15,7 +15,7 @@ import numpy as np
 from ._controller import AbstractController, Desired, Filters, Measurement
 from ._misc import as_float_array
 from ._rk import unrolled
-from ._solver import ETDRK4, IMEXKenCarp, cl_operator
+from ._solver import ETDRK4, IMEXKenCarp, JacobianBlock, cl_operator
 from ._stepsize import GuardedController, diverged, rms_norm
 from ._stack import CLTerm, Schedule, Stack, StackMemory, lambda_min, schedule, segments, stack_regressors
 from ._system import AbstractSystem
@@ -123,9 +123,9 @@ def _status_of(result) -> Int[Array, ""]:
 
 
 def closed_loop_linear_part(t, s: ClosedLoopState, args) -> ClosedLoopState:
-    """The CL term's linear block ``L`` of the closed loop at a segment's start, for ``ETDRK4``:
-    a ``ModalOperator`` at the controller-state leaf named by ``controller.cl_gain`` (``None``
-    elsewhere, and everywhere for a law that does not expose it)."""
+    """The CL term's linear block ``L`` of the closed loop at a segment's start, for ``ETDRK4`` and
+    ``IMEXKenCarp``: a ``ModalOperator`` at the controller-state leaf named by
+    ``controller.cl_gain`` (``None`` elsewhere, and everywhere for a law that does not expose it)."""
     _, controller, _, cl = args[:4]
     gains = controller.cl_gain(s.ctrl)
     if gains is None:
@@ -135,7 +135,16 @@ def closed_loop_linear_part(t, s: ClosedLoopState, args) -> ClosedLoopState:
     return ClosedLoopState(q=None, dq=None, tau_f=None, Y_df=None, ctrl=ctrl)
 
 
-SOLVERS = ("etdrk4", "kencarp5", "kencarp4", "tsit5")
+def closed_loop_velocity_linear_part(t, s: ClosedLoopState, args) -> ClosedLoopState:
+    """``closed_loop_linear_part`` plus the arm's velocity ``dq`` as a ``JacobianBlock``, for
+    ``IMEXKenCarp``: the feedback mode ``-M(q)^-1 (K_r + v_r + ...)`` is taken implicitly too, with
+    its forcing (the ``"kencarp5_dq"`` solver; the choice for large damping gains such as
+    ``k_n1``, ``k_n2`` inside (kn01)/(kn02))."""
+    return eqx.tree_at(lambda c: c.dq, closed_loop_linear_part(t, s, args), JacobianBlock(),
+                       is_leaf=lambda x: x is None)
+
+
+SOLVERS = ("etdrk4", "kencarp5", "kencarp5_dq", "kencarp4", "tsit5")
 
 
 DEFAULT_SOLVER = "tsit5"  # see benchmarks/notes.md, "The solver (issue 9)"
@@ -143,7 +152,8 @@ DEFAULT_SOLVER = "tsit5"  # see benchmarks/notes.md, "The solver (issue 9)"
 
 def resolve_solver(solver) -> diffrax.AbstractSolver:
     """``None``: ``DEFAULT_SOLVER``. ``"kencarp5"``: ``IMEXKenCarp`` with the closed loop's CL
-    operator implicit (the choice for stiff CL gains); ``"kencarp4"``, ``"etdrk4"``: the other
+    operator implicit (the choice for stiff CL gains); ``"kencarp5_dq"``: the arm's velocity block
+    implicit too (the choice for large damping gains); ``"kencarp4"``, ``"etdrk4"``: the other
     structured solvers; ``"tsit5"``: explicit Tsit5. A diffrax solver is used as given (explicit
     RK tableaus with unrolled stages); an unbound ``IMEXKenCarp`` or ``ETDRK4`` gets the closed
     loop's operator."""
@@ -153,6 +163,8 @@ def resolve_solver(solver) -> diffrax.AbstractSolver:
             raise ValueError(f"solver must be one of {SOLVERS} or a diffrax solver, got {solver!r}")
         if name == "etdrk4":
             solver = ETDRK4()
+        elif name == "kencarp5_dq":
+            return IMEXKenCarp(linear_part=closed_loop_velocity_linear_part, variant=5)
         elif name.startswith("kencarp"):
             solver = IMEXKenCarp(variant=int(name[-1]))
         else:

@@ -32,6 +32,7 @@ import equinox.internal as eqxi
 import jax
 import jax.numpy as jnp
 import jax.tree_util as jtu
+import numpy as np
 
 from ._types import Array, Float
 
@@ -137,7 +138,10 @@ class ETDRK4(diffrax.AbstractAdaptiveSolver):
     def _operators(self, t0, y0, args):
         if self.linear_part is None:
             return jtu.tree_map(lambda _: None, y0)
-        return self.linear_part(t0, y0, args)
+        ops = self.linear_part(t0, y0, args)
+        if any(isinstance(op, JacobianBlock) for op in jtu.tree_leaves(ops, is_leaf=_is_step_leaf)):
+            raise ValueError("ETDRK4 takes ModalOperator leaves only; a JacobianBlock needs IMEXKenCarp")
+        return ops
 
     def init(self, terms, t0, t1, y0, args):
         return self._operators(t0, y0, args), jnp.array(True), jtu.tree_map(jnp.zeros_like, y0)
@@ -199,20 +203,42 @@ class ETDRK4(diffrax.AbstractAdaptiveSolver):
         return y1, y_error, dense_info, (ops, jnp.array(False), f1), diffrax.RESULTS.successful
 
 
+class JacobianBlock(eqx.Module):
+    """Marks a leaf whose own Jacobian block ``d f_leaf / d leaf`` an ``IMEXKenCarp`` step takes
+    implicitly: computed by forward-mode autodiff at each step's start (the step's first stage
+    comes with it) and held fixed through the step, like a W-method's ``W``. The closed loop
+    marks the arm's velocity ``dq``: its feedback mode ``-M(q)^-1 (K_r + v_r + ...)`` is the
+    stiffness left once the CL block is implicit."""
+
+
+def _modal_step_operator(op: ModalOperator, h_gamma) -> tuple[Callable, Callable]:
+    w = 1.0 / (1.0 - h_gamma * op.mu)
+    return (lambda x: op.apply(op.mu, x)), (lambda x: op.from_modal(w * op.to_modal(x)))
+
+
+def _is_step_leaf(x) -> bool:
+    return x is None or isinstance(x, (ModalOperator, JacobianBlock))
+
+
 class IMEXKenCarp(diffrax.AbstractAdaptiveSolver):
-    """Additive Runge-Kutta (Kennedy-Carpenter KenCarp 3/4/5 tableaus, from diffrax) with the
-    same ``L`` as ``ETDRK4`` taken implicitly and everything else explicitly. Each implicit stage
-    is the linear solve ``(I - h gamma L) Y = rhs``, diagonal in ``L``'s modal form (no Newton
-    iteration, no Jacobian of the full state); L-stable in ``L``, the pair's own embedded
-    estimate. ``variant``: 3, 4 or 5 (the default). Without FSAL: ``s`` evaluations per step."""
+    """Additive Runge-Kutta (Kennedy-Carpenter KenCarp 3/4/5 tableaus, from diffrax) with a
+    block-diagonal ``L`` taken implicitly and everything else explicitly: the CL block as in
+    ``ETDRK4`` (a ``ModalOperator`` leaf: diagonal solves in its modal form) and, at a
+    ``JacobianBlock`` leaf, that leaf's own Jacobian block at the step's start (a small dense
+    solve). No Newton iteration, no Jacobian of the full state; L-stable in ``L``, the pair's own
+    embedded estimate. ``variant``: 3, 4 or 5 (the default). Without FSAL: ``s`` evaluations per
+    step (the first one a linearisation where a ``JacobianBlock`` is present)."""
 
     linear_part: Callable | None = eqx.field(static=True, default=None)
     variant: int = eqx.field(static=True, default=5)
+    newton_steps: int = eqx.field(static=True, default=1)
 
     term_structure: ClassVar = diffrax.AbstractTerm
     interpolation_cls: ClassVar = diffrax.LocalLinearInterpolation
 
     def __check_init__(self):
+        if self.newton_steps < 1:
+            raise ValueError(f"IMEXKenCarp.newton_steps must be at least 1, got {self.newton_steps}")
         if self.variant not in (3, 4, 5):
             raise ValueError(f"IMEXKenCarp.variant must be 3, 4 or 5, got {self.variant}")
 
@@ -235,52 +261,93 @@ class IMEXKenCarp(diffrax.AbstractAdaptiveSolver):
         return terms.vf(t0, y0, args)
 
     def step(self, terms, t0, t1, y0, args, solver_state, made_jump):
-        ops = solver_state
         explicit, implicit = self._tableaus()
+        gamma = float(implicit.a_diagonal[1])
+        assert all(float(g) == gamma for g in implicit.a_diagonal[1:])  # ESDIRK: one W per step
         h = t1 - t0
+        ops, treedef = jtu.tree_flatten(solver_state, is_leaf=_is_step_leaf)
+        y_leaves = treedef.flatten_up_to(y0)
+        block = [i for i, op in enumerate(ops) if isinstance(op, JacobianBlock)]
+        sizes = [y_leaves[i].size for i in block]
+        offsets = np.cumsum([0] + sizes)
 
-        def leafwise(fn, *trees):
-            return jtu.tree_map(fn, ops, *trees, is_leaf=_is_op_leaf)
+        def rate_leaves(t, leaves):
+            return treedef.flatten_up_to(terms.vf(t, treedef.unflatten(leaves), args))
+
+        def pack(leaves):
+            return jnp.concatenate([leaves[i].reshape(-1) for i in block])
+
+        def unpack(z):
+            return {i: z[o:o + m].reshape(y_leaves[i].shape) for i, o, m in zip(block, offsets, sizes)}
+
+        # The marked leaves form one coupled block: J = d f_block / d y_block at (t0, y0).
+        if block:
+            def block_rate(z):
+                leaves = list(y_leaves)
+                for i, v in unpack(z).items():
+                    leaves[i] = v
+                f = rate_leaves(t0, leaves)
+                return pack(f), f
+
+            z0 = pack(y_leaves)
+            _, tangent, f0 = jax.linearize(block_rate, z0, has_aux=True)
+            J = jax.vmap(tangent, out_axes=1)(jnp.eye(z0.shape[0], dtype=z0.dtype))
+            W_inv = jnp.linalg.inv(jnp.eye(z0.shape[0], dtype=z0.dtype) - (h * gamma) * J)
+        else:
+            f0 = rate_leaves(t0, y_leaves)
+        modal = {i: _modal_step_operator(op, h * gamma) for i, op in enumerate(ops) if isinstance(op, ModalOperator)}
+        implicit_leaves = sorted(set(modal) | set(block))
+
+        def implicit_rates(leaves, f):
+            """The implicit part's rate at the implicit leaves: ``L Y`` at a CL leaf, the full rate at
+            the block's leaves (the block is taken implicitly whole, forcing included)."""
+            out = {i: modal[i][0](leaves[i]) for i in modal}
+            out.update({i: f[i] for i in block})
+            return out
 
         def combine(coefficients, fs):
             pairs = [(float(c), f) for c, f in zip(coefficients, fs) if float(c) != 0.0]
-            return jtu.tree_map(lambda *xs: sum(c * x for (c, _), x in zip(pairs, xs)), *[f for _, f in pairs])
+            return [sum(c * f[j] for c, f in pairs) for j in range(len(y_leaves))]
 
-        # Stored per stage: the full rate f_j and, at the operator leaves only, L Y_j. With the
-        # same b for both parts, y1 = y0 + h sum_j b_j f_j; a stage's right-hand side is
-        # y0 + h sum_j aE_ij f_j, plus h sum_j (aI_ij - aE_ij) L Y_j at the operator leaves.
-        def stage_rhs(i):
+        # An additive splitting f = f_E + f_I: f_I is L v at the CL leaf and the whole rate at the
+        # block's leaves; f_E the rest. Stored per stage: the full rate f_j and f_I at the implicit
+        # leaves. With the same b for both parts, y1 = y0 + h sum_j b_j f_j; a stage's right-hand
+        # side is y0 + h sum_j aE_ij f_j, plus h sum_j (aI_ij - aE_ij) f_I,j at the implicit leaves.
+        rates = [f0]
+        i_rates = [implicit_rates(y_leaves, f0)]
+        for i, c in enumerate(explicit.c):
+            ti = t0 + float(c) * h
             explicit_part = combine(explicit.a_lower[i], rates)
             coefficients = [float(ai) - float(ae) for ai, ae in zip(implicit.a_lower[i], explicit.a_lower[i])]
-
-            def one(op, y, e, *lys):
-                if op is None:
-                    return y + h * e
-                return y + h * (e + sum(c * ly for c, ly in zip(coefficients, lys) if c != 0.0))
-
-            return leafwise(one, y0, explicit_part, *linear_rates)
-
-        def solve(gamma, x):
-            """``Y = (I - h gamma L)^-1 x`` and ``L Y`` at the operator leaves (``None`` elsewhere)."""
-
-            def one(op, xi):
-                if op is None:
-                    return xi, None
-                z = op.to_modal(xi)
-                w = 1.0 / (1.0 - h * gamma * op.mu)
-                return op.from_modal(w * z), op.from_modal(op.mu * w * z)
-
-            pairs = leafwise(one, x)
-            is_pair = lambda v: isinstance(v, tuple)
-            return (jtu.tree_map(lambda v: v[0], pairs, is_leaf=is_pair),
-                    jtu.tree_map(lambda v: v[1], pairs, is_leaf=is_pair))
-
-        rates = [terms.vf(t0, y0, args)]
-        linear_rates = [leafwise(lambda op, yi: None if op is None else op.apply(op.mu, yi), y0)]
-        for i, c in enumerate(explicit.c):
-            y_stage, ly = solve(float(implicit.a_diagonal[i + 1]), stage_rhs(i))
-            rates.append(terms.vf(t0 + float(c) * h, y_stage, args))
-            linear_rates.append(ly)
-        y1 = jtu.tree_map(lambda y, d: y + h * d, y0, combine(explicit.b_sol, rates))
-        y_error = jtu.tree_map(lambda d: h * d, combine(explicit.b_error, rates))
-        return y1, y_error, dict(y0=y0, y1=y1), ops, diffrax.RESULTS.successful
+            stage = [y + h * e for y, e in zip(y_leaves, explicit_part)]
+            for j in implicit_leaves:
+                stage[j] = stage[j] + h * sum(cf * ly[j] for cf, ly in zip(coefficients, i_rates) if cf != 0.0)
+            for j in modal:
+                stage[j] = modal[j][1](stage[j])
+            if block:
+                # Y_B = rhs + h gamma f_B(t_i, Y): simplified Newton with W = I - h gamma J from the
+                # previous stage's rate (exact in one iteration where f_B is affine in Y_B).
+                rhs = pack(stage)
+                z = rhs + (h * gamma) * pack(rates[-1])
+                for _ in range(self.newton_steps):
+                    trial = list(stage)
+                    for j, v in unpack(z).items():
+                        trial[j] = v
+                    residual = z - rhs - (h * gamma) * pack(rate_leaves(ti, trial))
+                    z = z - W_inv @ residual
+                for j, v in unpack(z).items():
+                    stage[j] = v
+            rates.append(rate_leaves(ti, stage))
+            i_rates.append(implicit_rates(stage, rates[-1]))
+        y1 = treedef.unflatten([y + h * d for y, d in zip(y_leaves, combine(explicit.b_sol, rates))])
+        error = [h * d for d in combine(explicit.b_error, rates)]
+        # The estimate filtered through (I - h gamma L)^-1 at the implicit leaves (Shampine's filter,
+        # as in Radau5: Hairer and Wanner, IV.8): the raw estimate of a stiff mode is O(h |L|)
+        # too large and set the step of some runs to twice the batch median.
+        for j in modal:
+            error[j] = modal[j][1](error[j])
+        if block:
+            for j, v in unpack(W_inv @ pack(error)).items():
+                error[j] = v
+        y_error = treedef.unflatten(error)
+        return y1, y_error, dict(y0=y0, y1=y1), solver_state, diffrax.RESULTS.successful

@@ -4,14 +4,16 @@
 #   (kn02) k_n2 > 1 / (4 k_theta lambda_min), lambda_min = 1.0487  -> k_n2 = 2.384
 # (lambda_min of the default stack, 20 instants in 0.5-5 s, beta = 5; it depends on the desired
 # trajectory only). Bounding functions rho1 = rho2 = 1 + |x| (the library default). The k_n2
-# term makes v_r ~ 2e4 * rho1_bar^2: a stiff closed loop (~2e5 steps per second simulated), so
-# this batch is small and short. Same sampling as thm1_fsfb.yaml.
+# term makes v_r ~ 2e4 * rho1_bar^2: the arm's velocity mode reaches -1.2e5 1/s, which holds an
+# explicit solver to ~2e5 steps per simulated second (Tsit5: ~4e6 steps for t1 = 20). The
+# "kencarp5_dq" solver takes that block implicitly (~9,000 steps for t1 = 20; issue 9), so this
+# batch runs at full size. Same sampling as thm1_fsfb.yaml.
 name: exp-thm1-conditions
 description: Theorem 1 with damping gains satisfying (kn01)/(kn02) (10x their lower bounds)
 seed: 0
-n_samples: 64
-chunk_size: 64
-t1: 10.0
+n_samples: 1024
+chunk_size: 256
+t1: 20.0
 system: {name: two_link_planar}
 trajectory: {name: sinusoid_ramp}
 controller:
@@ -23,4 +25,4 @@ sampling:
   q0: {uniform: [-0.5, 0.5]}
   theta_hat0: 0.0
   theta: {relative_uniform: 0.2}
-solver: {rtol: 1.0e-6, atol: 1.0e-8, max_steps: 4000000}
+solver: {method: kencarp5_dq, rtol: 1.0e-6, atol: 1.0e-8, max_steps: 4000000}
