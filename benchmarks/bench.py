@@ -327,7 +327,10 @@ def bench_ceiling(x: dict, n: int, device, n_acc: int, clx_finals: np.ndarray | 
                 compile_s=compile_s, wall_s=wall, runs_per_s=n / wall, per_run_ms=1e3 * wall / n, n_acc=n_acc)
 
 
-STIFF_CASES = {"default": {}, "k_theta = 10": {"k_theta": 10.0}, "Gamma x 10": {"gamma": 50.0}}
+STIFF_CASES = {"default": {}, "k_theta = 10": {"k_theta": 10.0}, "Gamma x 10": {"gamma": 50.0},
+               "k_n at 10x bounds": {"kn1": 0.125, "kn2": 2.384}}  # configs/exp_thm1_conditions.yaml
+# The explicit solvers need ~2e5 steps per simulated second on the k_n case (~4e6 per run): not run.
+VELOCITY_STIFF_ONLY = {"k_n at 10x bounds": ("kencarp5_dq",)}
 
 
 def bench_solvers(x: dict, n_acc: int, device, quick: bool = False) -> dict:
@@ -338,9 +341,11 @@ def bench_solvers(x: dict, n_acc: int, device, quick: bool = False) -> dict:
     xa = _on(device, {k: v[:n_acc] for k, v in x.items()})
     ref = state_vector(jax.jit(batch_fn("FSFB", rtol=1e-12, atol=1e-14, max_steps=1_000_000, solver="tsit5"))(xa))
     out = dict(n_runs=n_acc, rows=[])
-    solvers = ("tsit5", "kencarp5") if quick else ("tsit5", "kencarp5", "kencarp4", "etdrk4")
+    solvers = ("tsit5", "kencarp5") if quick else ("tsit5", "kencarp5", "kencarp5_dq", "kencarp4", "etdrk4")
     for solver in solvers:
         for case, gains in STIFF_CASES.items() if not quick else [("default", {})]:
+            if solver not in VELOCITY_STIFF_ONLY.get(case, (solver,)):
+                continue
             o = jax.jit(batch_fn("FSFB", solver=solver, gains=gains, max_steps=1_000_000))(xa)
             row = dict(solver=solver, case=case, steps_median=float(np.median(np.asarray(o["num_steps"]))),
                        ok=int(np.sum(np.asarray(o["status"]) == 0)))
@@ -595,15 +600,17 @@ def report_solvers(res: dict, sc: float) -> list[str]:
     if sv:
         L.append(f"## Solvers (FSFB, {sv['n_runs']} runs; error: max final (q, q', theta_hat) difference against "
                  "Tsit5 at rtol 1e-12)\n")
-        L.append("| solver | steps/run (median) | final error at rtol 1e-6 | k_theta = 10 steps | Gamma x 10 steps |")
-        L.append("|---|---:|---:|---:|---:|")
+        stiff = [c for c in STIFF_CASES if c != "default"]
+        L.append("| solver | steps/run (median) | final error at rtol 1e-6 | " + " | ".join(f"{c} steps" for c in stiff) + " |")
+        L.append("|---|---:|---:|" + "---:|" * len(stiff))
         rows = {(r["solver"], r["case"]): r for r in sv["rows"]}
         for solver in dict.fromkeys(r["solver"] for r in sv["rows"]):
             d = rows[(solver, "default")]
             cells = [f"{rows[(solver, c)]['steps_median']:.0f} ({rows[(solver, c)]['steps_median'] / d['steps_median']:.2f}x)"
-                     if (solver, c) in rows else "-" for c in ("k_theta = 10", "Gamma x 10")]
-            L.append(f"| {solver} | {d['steps_median']:.0f} | {d['max_abs_error']:.2g} | {cells[0]} | {cells[1]} |")
-        L.append("")
+                     if (solver, c) in rows else "-" for c in stiff]
+            L.append(f"| {solver} | {d['steps_median']:.0f} | {d['max_abs_error']:.2g} | " + " | ".join(cells) + " |")
+        L.append("\n(x: the stiff case's steps over the solver's own default-gain steps. \"-\" on the k_n case: "
+                 "an explicit solver needs ~2e5 steps per simulated second there, about 4e6 per run; not run.)\n")
     rows = res.get("vmap_alt") or []
     if rows:
         default = {r["n"]: r for r in res["vmap"] if r["controller"] == "FSFB"}

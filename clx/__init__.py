@@ -9,6 +9,7 @@ from ._simulate import (
     closed_loop as closed_loop,
     SOLVERS as SOLVERS,
     closed_loop_linear_part as closed_loop_linear_part,
+    closed_loop_velocity_linear_part as closed_loop_velocity_linear_part,
     closed_loop_vector_field as closed_loop_vector_field,
     desired as desired,
     measure as measure,
@@ -17,6 +18,7 @@ from ._simulate import (
 from ._solver import (
     ETDRK4 as ETDRK4,
     IMEXKenCarp as IMEXKenCarp,
+    JacobianBlock as JacobianBlock,
     ModalOperator as ModalOperator,
     cl_operator as cl_operator,
     phi_functions as phi_functions,

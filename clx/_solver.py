@@ -1,5 +1,5 @@
-"""An exponential Runge-Kutta solver that takes the concurrent-learning term's stiffness out of
-the step-size choice.
+"""Solvers that take the closed loop's stiff blocks out of the step-size choice: an exponential
+Runge-Kutta method (``ETDRK4``) and an IMEX additive Runge-Kutta method (``IMEXKenCarp``).
 
 Between two recording instants the CL term is affine in the estimate with a constant matrix:
 the rate of one leaf ``v`` of the controller's state (``theta_hat``, or ``psi`` for the
@@ -21,6 +21,20 @@ Error estimate: the same weights with ``N(t1, y1)`` (the next step's first stage
 of the last stage ``N(t1, c)``, a third-order result, so the pair is 4(3) with four new
 evaluations per step (Tsit5: six). With ``L = 0`` (no structure exposed, or ``k_theta = 0``)
 the method is the classical RK4 with that embedded estimate.
+
+``IMEXKenCarp`` takes the same ``L`` implicitly and can take a second kind of block: a leaf
+marked ``JacobianBlock`` (the closed loop marks the arm's velocity ``dq``, solver
+``"kencarp5_dq"``) has its whole rate in the implicit part, forcing included, solved by a
+simplified Newton iteration with ``W = I - h gamma J`` from the block's own Jacobian at the step's
+start (forward-mode autodiff, ``size(block)`` tangents). Taking only ``J dq`` implicitly and the
+rest explicitly fails there: the velocity's forcing ``v_r (q_d' + alpha e)`` is as stiff as its
+mode and time-varying, and an additive IMEX pair is then only first-order accurate in that
+component (``tests/test_solver.py`` shows it on ``v' = -D (v - sin t) + cos t``). One Newton step
+(the default) is exact where the block's rate is affine in the block and leaves a fourth-order
+method where it is not; ``newton_steps=2`` restores fifth order (both by fitted slope in the tests).
+Both kinds of block filter the embedded error estimate through ``(I - h gamma L)^-1``
+(Shampine's filter, as in Radau5), without which a stiff mode's raw estimate set some runs' step
+counts to twice the batch median.
 """
 
 from collections.abc import Callable

@@ -37,9 +37,16 @@ def _linear_part(t, y, args):
     return dict(v=clx.cl_operator(1.0, G, A), w=None)
 
 
+def _block_part(t, y, args):
+    """The CL block as before and ``w`` (nonlinear in ``v``) as a JacobianBlock."""
+    return dict(v=clx.cl_operator(1.0, G, A), w=clx.JacobianBlock())
+
+
 SOLVERS = {
     "kencarp5": (lambda: clx.IMEXKenCarp(linear_part=_linear_part, variant=5), 5),
     "kencarp4": (lambda: clx.IMEXKenCarp(linear_part=_linear_part, variant=4), 4),
+    "kencarp5_block": (lambda: clx.IMEXKenCarp(linear_part=_block_part, variant=5, newton_steps=2), 5),
+    "kencarp5_block_one_newton_step": (lambda: clx.IMEXKenCarp(linear_part=_block_part, variant=5), 4),
     "etdrk4": (lambda: clx.ETDRK4(linear_part=_linear_part), 4),
     "etdrk4_no_operator": (lambda: clx.ETDRK4(), 4),  # L = 0: classical RK4 4(3)
 }
@@ -63,6 +70,35 @@ def test_order_of_convergence_by_fitted_slope(name):
     errors = [float(final_error(jnp.asarray(h))) for h in hs]
     slope = np.polyfit(np.log(hs), np.log(errors), 1)[0]
     assert order - 0.35 < slope < order + 0.8, (name, slope, errors)
+
+
+def test_a_jacobian_block_takes_a_stiff_time_varying_forcing_implicitly():
+    """``v' = -D (v - sin t) + cos t`` (exact: ``v = sin t``), ``D = 1e5``: the forcing ``D sin t`` is
+    as stiff as the mode. Taken as a JacobianBlock (the whole rate implicit) the error at h = 0.01
+    is at the round-off level; as an additive linear block with the forcing explicit (what a
+    ``ModalOperator`` does) it is O(h): measured 5.6e-3."""
+    D = 1e5
+
+    def field(t, y, args):
+        return dict(v=-D * (y["v"] - jnp.sin(t)) + jnp.cos(t))
+
+    def final_error(linear_part):
+        sol = diffrax.diffeqsolve(
+            diffrax.ODETerm(field), clx.IMEXKenCarp(linear_part=linear_part), 0.0, 1.0, 0.01, dict(v=jnp.zeros(1)),
+            stepsize_controller=diffrax.ConstantStepSize(), max_steps=200,
+        )
+        return abs(float(sol.ys["v"][-1, 0]) - np.sin(1.0))
+
+    block = final_error(lambda t, y, a: dict(v=clx.JacobianBlock()))
+    additive = final_error(lambda t, y, a: dict(v=clx.cl_operator(D, jnp.eye(1), jnp.eye(1))))
+    assert block < 1e-9, block
+    assert additive > 1e3 * block, (additive, block)
+
+
+def test_etdrk4_refuses_a_jacobian_block():
+    with pytest.raises(ValueError, match="JacobianBlock"):
+        diffrax.diffeqsolve(diffrax.ODETerm(_field), clx.ETDRK4(linear_part=_block_part), 0.0, 0.1, 0.05,
+                            _exact(jnp.asarray(0.0)), stepsize_controller=diffrax.ConstantStepSize())
 
 
 def test_phi_functions_match_the_exponential_of_an_augmented_matrix():
@@ -142,28 +178,47 @@ def test_a_law_without_structure_runs_on_the_explicit_path():
 
 
 def test_stiff_cl_gains_run_to_t1():
-    """k_theta = 10 (Tsit5: ~10x the steps) costs at most 2x the default run's steps; Gamma x 10
-    runs to t1 (it also stiffens the gradient term's coupling with the arm, which stays explicit:
-    ~2.7x the steps, measured). One compiled program: gains are array leaves."""
+    """k_theta = 10 and Gamma x 10 (Tsit5: ~9.5x the steps each) cost at most 2x the default run's
+    steps (measured at t1 = 20: 1.07x and 1.47x). One compiled program: gains are array leaves."""
     run = lambda ctrl: _run(ctrl, "kencarp5", t1=8.0, rtol=1e-6)
-    base = run(clx.controllers.FSFB())
+    base = int(run(clx.controllers.FSFB()).num_steps)
     for ctrl in (clx.controllers.FSFB(k_theta=10.0), clx.controllers.FSFB(gamma=50.0)):
         sol = run(ctrl)
         assert clx.STATUS_NAMES[int(sol.status)] == "ok"
         assert float(sol.t_end) == 8.0
-    assert int(run(clx.controllers.FSFB(k_theta=10.0)).num_steps) <= 2 * int(base.num_steps)
+        assert int(sol.num_steps) <= 2 * base, (int(sol.num_steps), base)
 
 
-@pytest.mark.slow
+KN_CONDITIONS = dict(kn1=0.125, kn2=2.384)  # 10x the (kn01)/(kn02) bounds: configs/exp_thm1_conditions.yaml
+
+
 def test_damping_gains_at_ten_times_their_bounds_run_to_t1():
-    sol = _run(clx.controllers.FSFB(kn1=0.125, kn2=2.384), "kencarp5", t1=6.0, rtol=1e-6, max_steps=2_000_000)
-    assert clx.STATUS_NAMES[int(sol.status)] == "ok"
+    """The velocity mode reaches -1.2e5 1/s (Tsit5: ~5e4 steps per simulated second here, and
+    KenCarp5 with only the CL block implicit stalls at max_steps); "kencarp5_dq" runs it in at
+    most 5x the default run's steps (measured: 644 steps for 2 s, ~9,000 for t1 = 20)."""
+    base = _run(clx.controllers.FSFB(), "kencarp5_dq", t1=4.0, rtol=1e-6)
+    sol = _run(clx.controllers.FSFB(**KN_CONDITIONS), "kencarp5_dq", t1=4.0, rtol=1e-6)
+    assert clx.STATUS_NAMES[int(sol.status)] == "ok" and float(sol.t_end) == 4.0
+    assert int(sol.num_steps) <= 5 * int(base.num_steps), (int(sol.num_steps), int(base.num_steps))
+
+
+@pytest.mark.slow  # Tsit5 needs ~1e5 steps for these 2 s
+def test_velocity_block_agrees_with_tsit5_on_the_damping_gain_case():
+    ctrl = clx.controllers.FSFB(**KN_CONDITIONS)
+    ref = _run(ctrl, "tsit5", t1=2.0, rtol=1e-9, max_steps=1_000_000)
+    sol = _run(ctrl, "kencarp5_dq", t1=2.0, rtol=1e-9)
+    assert int(sol.status) == int(ref.status) == 0
+    assert int(sol.num_steps) * 10 < int(ref.num_steps)
+    for field in ("q", "dq", "theta_hat"):
+        r = np.asarray(getattr(ref, field))
+        np.testing.assert_allclose(getattr(sol, field), r, rtol=0, atol=1e-7 * max(1.0, np.abs(r).max()), err_msg=field)
 
 
 @pytest.mark.slow  # long: the default run stays under 10 minutes on 2 cores
-def test_vmap_of_runs_equals_single_runs():
+@pytest.mark.parametrize("solver", ["kencarp5", "kencarp5_dq"])
+def test_vmap_of_runs_equals_single_runs(solver):
     q0s = jnp.array([[0.4, -0.3], [-0.2, 0.5], [0.1, 0.1]])
-    run = lambda q0: _run(clx.controllers.OFBComposite(), "kencarp5", t1=6.0, rtol=1e-6, q0=q0)
+    run = lambda q0: _run(clx.controllers.OFBComposite(), solver, t1=6.0, rtol=1e-6, q0=q0)
     batched = jax.vmap(run)(q0s)
     for i in range(3):
         single = run(q0s[i])
