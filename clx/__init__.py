@@ -9,7 +9,7 @@ from ._simulate import (
     closed_loop as closed_loop,
     SOLVERS as SOLVERS,
     closed_loop_linear_part as closed_loop_linear_part,
-    closed_loop_velocity_linear_part as closed_loop_velocity_linear_part,
+    closed_loop_arm_linear_part as closed_loop_arm_linear_part,
     closed_loop_vector_field as closed_loop_vector_field,
     desired as desired,
     measure as measure,

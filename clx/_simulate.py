@@ -135,24 +135,27 @@ def closed_loop_linear_part(t, s: ClosedLoopState, args) -> ClosedLoopState:
     return ClosedLoopState(q=None, dq=None, tau_f=None, Y_df=None, ctrl=ctrl)
 
 
-def closed_loop_velocity_linear_part(t, s: ClosedLoopState, args) -> ClosedLoopState:
-    """``closed_loop_linear_part`` plus the arm's velocity ``dq`` as a ``JacobianBlock``, for
-    ``IMEXKenCarp``: the feedback mode ``-M(q)^-1 (K_r + v_r + ...)`` is taken implicitly too, with
-    its forcing (the ``"kencarp5_dq"`` solver; the choice for large damping gains such as
-    ``k_n1``, ``k_n2`` inside (kn01)/(kn02))."""
-    return eqx.tree_at(lambda c: c.dq, closed_loop_linear_part(t, s, args), JacobianBlock(),
-                       is_leaf=lambda x: x is None)
+def closed_loop_arm_linear_part(t, s: ClosedLoopState, args) -> ClosedLoopState:
+    """``closed_loop_linear_part`` plus the arm's state ``(q, dq)`` as one ``JacobianBlock``, for
+    ``IMEXKenCarp``: the feedback mode ``-M(q)^-1 (K_r + v_r + ...)`` is taken implicitly with its
+    forcing (the ``"kencarp5_arm"`` solver, the choice for large damping gains such as ``k_n1``,
+    ``k_n2`` inside (kn01)/(kn02)). ``dq`` alone is not enough: through ``v_r alpha e`` the
+    position is a stiff forcing of the velocity, and 2 of 8 runs of that config stalled."""
+    ops = closed_loop_linear_part(t, s, args)
+    for where in (lambda c: c.q, lambda c: c.dq):
+        ops = eqx.tree_at(where, ops, JacobianBlock(), is_leaf=lambda x: x is None)
+    return ops
 
 
-SOLVERS = ("etdrk4", "kencarp5", "kencarp5_dq", "kencarp4", "tsit5")
+SOLVERS = ("etdrk4", "kencarp5", "kencarp5_arm", "kencarp4", "tsit5")
 
 
-DEFAULT_SOLVER = "tsit5"  # see benchmarks/notes.md, "The solver (issue 9)"
+DEFAULT_SOLVER = "tsit5"  # why: benchmarks/notes.md, "The solver (issue 9)" sections
 
 
 def resolve_solver(solver) -> diffrax.AbstractSolver:
     """``None``: ``DEFAULT_SOLVER``. ``"kencarp5"``: ``IMEXKenCarp`` with the closed loop's CL
-    operator implicit (the choice for stiff CL gains); ``"kencarp5_dq"``: the arm's velocity block
+    operator implicit (the choice for stiff CL gains); ``"kencarp5_arm"``: the arm's ``(q, dq)`` block
     implicit too (the choice for large damping gains); ``"kencarp4"``, ``"etdrk4"``: the other
     structured solvers; ``"tsit5"``: explicit Tsit5. A diffrax solver is used as given (explicit
     RK tableaus with unrolled stages); an unbound ``IMEXKenCarp`` or ``ETDRK4`` gets the closed
@@ -163,8 +166,8 @@ def resolve_solver(solver) -> diffrax.AbstractSolver:
             raise ValueError(f"solver must be one of {SOLVERS} or a diffrax solver, got {solver!r}")
         if name == "etdrk4":
             solver = ETDRK4()
-        elif name == "kencarp5_dq":
-            return IMEXKenCarp(linear_part=closed_loop_velocity_linear_part, variant=5)
+        elif name == "kencarp5_arm":
+            return IMEXKenCarp(linear_part=closed_loop_arm_linear_part, variant=5)
         elif name.startswith("kencarp"):
             solver = IMEXKenCarp(variant=int(name[-1]))
         else:

@@ -6,7 +6,7 @@
 # trajectory only). Bounding functions rho1 = rho2 = 1 + |x| (the library default). The k_n2
 # term makes v_r ~ 2e4 * rho1_bar^2: the arm's velocity mode reaches -1.2e5 1/s, which holds an
 # explicit solver to ~2e5 steps per simulated second (Tsit5: ~4e6 steps for t1 = 20). The
-# "kencarp5_dq" solver takes that block implicitly (~9,000 steps for t1 = 20; issue 9), so this
+# "kencarp5_arm" solver takes that block implicitly (~9,000 steps for t1 = 20; issue 9), so this
 # batch runs at full size. Same sampling as thm1_fsfb.yaml.
 name: exp-thm1-conditions
 description: Theorem 1 with damping gains satisfying (kn01)/(kn02) (10x their lower bounds)
@@ -25,4 +25,4 @@ sampling:
   q0: {uniform: [-0.5, 0.5]}
   theta_hat0: 0.0
   theta: {relative_uniform: 0.2}
-solver: {method: kencarp5_dq, rtol: 1.0e-6, atol: 1.0e-8, max_steps: 4000000}
+solver: {method: kencarp5_arm, rtol: 1.0e-6, atol: 1.0e-8, max_steps: 4000000}

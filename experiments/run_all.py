@@ -29,9 +29,12 @@ Experiments (SPEC section 5, issue 4):
 from __future__ import annotations
 
 import argparse
+import concurrent.futures
 import json
+import os
 import pathlib
 import shutil
+import subprocess
 import sys
 import time
 
@@ -43,6 +46,7 @@ import clx.experiments as ex
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 CONFIGS = ROOT / "configs"
+CLX = pathlib.Path(sys.executable).parent / "clx"  # the command-line tool installed with clx
 
 # name -> (config file, size group, side-car meta)
 EXPERIMENTS = {
@@ -96,7 +100,8 @@ def overrides_for(config_path: pathlib.Path, group: str, scale: str) -> list[str
     cfg = ex.load_config(config_path)
     n = SCALES[scale][group] or cfg.n_samples
     total = n * cfg.n_grid
-    out = [f"n_samples={n}", f"chunk_size={min(total, 1024)}", f"output.n_trajectories={min(total, MAX_TRAJECTORIES)}"]
+    chunk = 256 if group == "conditions" else 1024  # the stiff batch: ~1 min of work a chunk, saved as it goes
+    out = [f"n_samples={n}", f"chunk_size={min(total, chunk)}", f"output.n_trajectories={min(total, MAX_TRAJECTORIES)}"]
     if scale == "small" and group == "conditions":
         out.append("t1=2.0")  # the stiff in-hypothesis batch: only a smoke check at CI size
     return out
@@ -113,7 +118,12 @@ def run_one(name: str, out_root: pathlib.Path, scale: str, force: bool) -> pathl
         ov = overrides_for(CONFIGS / file, group, scale)
         print(f"[run_all] {name}: {file} {' '.join(ov)}", flush=True)
         t0 = time.perf_counter()
-        ex.run(CONFIGS / file, out, overrides=ov, progress=False)
+        # Through `clx run`: its watched worker process is restarted if XLA:CPU hangs (a 1024-run
+        # chunk did, once, at full scale), and several experiments can run side by side.
+        cmd = [str(CLX), "run", str(CONFIGS / file), "--out", str(out), "--no-progress"]
+        log = subprocess.run(cmd + [a for o in ov for a in ("--set", o)], capture_output=True, text=True)
+        if log.returncode != 0:
+            raise RuntimeError(f"{name}: `clx run` exited {log.returncode}:\n{log.stdout[-2000:]}{log.stderr[-4000:]}")
         print(f"[run_all] {name}: {time.perf_counter() - t0:.0f} s", flush=True)
     (out / SIDE_CAR).write_text(json.dumps({**meta, "scale": scale, "config": f"configs/{file}"}, indent=2))
     return out
@@ -143,15 +153,28 @@ def main(argv=None) -> int:
     ap.add_argument("--report", type=pathlib.Path, default=None, help="report file (default OUT/report.md)")
     ap.add_argument("--no-report", action="store_true")
     ap.add_argument("--force", action="store_true", help="rerun finished experiments")
+    ap.add_argument("--jobs", type=int, default=os.cpu_count() or 1,
+                    help="experiments run at once, each a `clx run` process on one core (default: one per core)")
     args = ap.parse_args(argv)
 
+    ex.configure_xla_cpu()  # before load_config starts jax's backend (see its docstring)
     jax.config.update("jax_enable_x64", True)
     out_root = args.out or ROOT / "runs" / f"verdicts-{args.scale}"
     out_root.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    for name in args.only or EXPERIMENTS:
-        run_one(name, out_root, args.scale, args.force)
-    print(f"[run_all] experiments: {time.perf_counter() - t0:.0f} s", flush=True)
+    names = list(args.only or EXPERIMENTS)
+    if args.jobs <= 1:
+        for name in names:
+            run_one(name, out_root, args.scale, args.force)
+    else:  # independent experiments side by side, each its own `clx run` process
+        with concurrent.futures.ThreadPoolExecutor(args.jobs) as pool:
+            futures = {n: pool.submit(run_one, n, out_root, args.scale, args.force) for n in names}
+        failed = {n: f.exception() for n, f in futures.items() if f.exception() is not None}
+        for name, err in failed.items():
+            print(f"[run_all] {name} FAILED: {err!r}", flush=True)
+        if failed:
+            return 1
+    print(f"[run_all] experiments: {time.perf_counter() - t0:.0f} s ({args.jobs} at once)", flush=True)
     check_same_batch(out_root)
     if not args.no_report:
         path = ex.report([out_root], out=args.report)

@@ -193,20 +193,28 @@ KN_CONDITIONS = dict(kn1=0.125, kn2=2.384)  # 10x the (kn01)/(kn02) bounds: conf
 
 
 def test_damping_gains_at_ten_times_their_bounds_run_to_t1():
-    """The velocity mode reaches -1.2e5 1/s (Tsit5: ~5e4 steps per simulated second here, and
-    KenCarp5 with only the CL block implicit stalls at max_steps); "kencarp5_dq" runs it in at
-    most 5x the default run's steps (measured: 644 steps for 2 s, ~9,000 for t1 = 20)."""
-    base = _run(clx.controllers.FSFB(), "kencarp5_dq", t1=4.0, rtol=1e-6)
-    sol = _run(clx.controllers.FSFB(**KN_CONDITIONS), "kencarp5_dq", t1=4.0, rtol=1e-6)
+    """At t = 0.5 the first recorded entry switches on the k_n2 damping (v_r ~ 3e4): the arm's
+    mode jumps to about -2.3e5 1/s (Tsit5 then needs ~5e4 steps per simulated second; KenCarp5
+    with only the CL block implicit stalls at max_steps). "kencarp5_arm" runs it in at most 5x
+    the default run's steps. This plant and q0, with saves every 0.2 s as in the config, stalled
+    (max_steps in the segment after 0.5 s) when only dq was in the block."""
+    system = clx.systems.TwoLinkPlanar(theta=jnp.array([3.034992, 0.185579, 0.230677, 4.256488, 1.266957]))
+    _, traj, stack = default_setup()
+
+    def run(ctrl):
+        return clx.simulate(system, ctrl, traj, stack, q0=jnp.array([-0.472332, -0.179717]), theta_hat0=jnp.zeros(5),
+                            t1=4.0, n_save=21, solver="kencarp5_arm", max_steps=100_000)
+
+    base, sol = run(clx.controllers.FSFB()), run(clx.controllers.FSFB(**KN_CONDITIONS))
     assert clx.STATUS_NAMES[int(sol.status)] == "ok" and float(sol.t_end) == 4.0
     assert int(sol.num_steps) <= 5 * int(base.num_steps), (int(sol.num_steps), int(base.num_steps))
 
 
 @pytest.mark.slow  # Tsit5 needs ~1e5 steps for these 2 s
-def test_velocity_block_agrees_with_tsit5_on_the_damping_gain_case():
+def test_arm_block_agrees_with_tsit5_on_the_damping_gain_case():
     ctrl = clx.controllers.FSFB(**KN_CONDITIONS)
     ref = _run(ctrl, "tsit5", t1=2.0, rtol=1e-9, max_steps=1_000_000)
-    sol = _run(ctrl, "kencarp5_dq", t1=2.0, rtol=1e-9)
+    sol = _run(ctrl, "kencarp5_arm", t1=2.0, rtol=1e-9)
     assert int(sol.status) == int(ref.status) == 0
     assert int(sol.num_steps) * 10 < int(ref.num_steps)
     for field in ("q", "dq", "theta_hat"):
@@ -215,7 +223,7 @@ def test_velocity_block_agrees_with_tsit5_on_the_damping_gain_case():
 
 
 @pytest.mark.slow  # long: the default run stays under 10 minutes on 2 cores
-@pytest.mark.parametrize("solver", ["kencarp5", "kencarp5_dq"])
+@pytest.mark.parametrize("solver", ["kencarp5", "kencarp5_arm"])
 def test_vmap_of_runs_equals_single_runs(solver):
     q0s = jnp.array([[0.4, -0.3], [-0.2, 0.5], [0.1, 0.1]])
     run = lambda q0: _run(clx.controllers.OFBComposite(), solver, t1=6.0, rtol=1e-6, q0=q0)
