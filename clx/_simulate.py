@@ -136,13 +136,14 @@ def closed_loop_linear_part(t, s: ClosedLoopState, args) -> ClosedLoopState:
 
 
 def closed_loop_arm_linear_part(t, s: ClosedLoopState, args) -> ClosedLoopState:
-    """``closed_loop_linear_part`` plus the arm's state ``(q, dq)`` as one ``JacobianBlock``, for
-    ``IMEXKenCarp``: the feedback mode ``-M(q)^-1 (K_r + v_r + ...)`` is taken implicitly with its
-    forcing (the ``"kencarp5_arm"`` solver, the choice for large damping gains such as ``k_n1``,
-    ``k_n2`` inside (kn01)/(kn02)). ``dq`` alone is not enough: through ``v_r alpha e`` the
-    position is a stiff forcing of the velocity, and 2 of 8 runs of that config stalled."""
+    """``closed_loop_linear_part`` plus the arm's state ``(q, dq)`` and the torque filter ``tau_f``
+    as one ``JacobianBlock``, for ``IMEXKenCarp``: the feedback mode ``-M(q)^-1 (K_r + v_r + ...)``
+    is taken implicitly with its forcing (the ``"kencarp5_arm"`` solver, the choice for large
+    damping gains such as ``k_n1``, ``k_n2`` inside (kn01)/(kn02)). Each member is needed there:
+    with ``dq`` alone, ``q`` is a stiff forcing of ``dq`` through ``v_r alpha e`` (2 of 8 runs of
+    that config stalled at max_steps); with ``(q, dq)``, ``tau_f`` follows ``v_r r`` (3 of 64)."""
     ops = closed_loop_linear_part(t, s, args)
-    for where in (lambda c: c.q, lambda c: c.dq):
+    for where in (lambda c: c.q, lambda c: c.dq, lambda c: c.tau_f):
         ops = eqx.tree_at(where, ops, JacobianBlock(), is_leaf=lambda x: x is None)
     return ops
 
@@ -155,7 +156,7 @@ DEFAULT_SOLVER = "tsit5"  # why: benchmarks/notes.md, "The solver (issue 9)" sec
 
 def resolve_solver(solver) -> diffrax.AbstractSolver:
     """``None``: ``DEFAULT_SOLVER``. ``"kencarp5"``: ``IMEXKenCarp`` with the closed loop's CL
-    operator implicit (the choice for stiff CL gains); ``"kencarp5_arm"``: the arm's ``(q, dq)`` block
+    operator implicit (the choice for stiff CL gains); ``"kencarp5_arm"``: the arm's ``(q, dq, tau_f)`` block
     implicit too (the choice for large damping gains); ``"kencarp4"``, ``"etdrk4"``: the other
     structured solvers; ``"tsit5"``: explicit Tsit5. A diffrax solver is used as given (explicit
     RK tableaus with unrolled stages); an unbound ``IMEXKenCarp`` or ``ETDRK4`` gets the closed

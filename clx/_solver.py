@@ -23,14 +23,15 @@ evaluations per step (Tsit5: six). With ``L = 0`` (no structure exposed, or ``k_
 the method is the classical RK4 with that embedded estimate.
 
 ``IMEXKenCarp`` takes the same ``L`` implicitly and can take a second kind of block: a leaf
-marked ``JacobianBlock`` (the closed loop marks the arm's state ``q, dq``, solver
+marked ``JacobianBlock`` (the closed loop marks the arm's ``q, dq`` and ``tau_f``, solver
 ``"kencarp5_arm"``) has its whole rate in the implicit part, forcing included, solved by a
 simplified Newton iteration with ``W = I - h gamma J`` from the block's own Jacobian at the step's
 start (forward-mode autodiff, ``size(block)`` tangents). Taking only ``J dq`` implicitly and the
 rest explicitly fails there: the velocity's forcing ``v_r (q_d' + alpha e)`` is as stiff as its
 mode and time-varying, and an additive IMEX pair is then only first-order accurate in that
 component (``tests/test_solver.py`` shows it on ``v' = -D (v - sin t) + cos t``); and with ``dq``
-alone in the block, ``q`` (explicit) is such a forcing through ``v_r alpha e``. One Newton step
+alone in the block, ``q`` (explicit) is such a forcing through ``v_r alpha e``, and ``tau_f``
+follows ``v_r r``. One Newton step
 (the default) is exact where the block's rate is affine in the block and leaves a fourth-order
 method where it is not; ``newton_steps=2`` restores fifth order (both by fitted slope in the tests).
 Both kinds of block filter the embedded error estimate through ``(I - h gamma L)^-1``
@@ -222,7 +223,7 @@ class JacobianBlock(eqx.Module):
     """Marks a leaf whose own Jacobian block ``d f_leaf / d leaf`` an ``IMEXKenCarp`` step takes
     implicitly: computed by forward-mode autodiff at each step's start (the step's first stage
     comes with it) and held fixed through the step, like a W-method's ``W``. The closed loop
-    marks the arm's ``q`` and ``dq`` (one coupled block): its feedback mode
+    marks the arm's ``q``, ``dq`` and the torque filter ``tau_f`` (one coupled block): its feedback mode
     ``-M(q)^-1 (K_r + v_r + ...)`` is the stiffness left once the CL block is implicit."""
 
 

@@ -100,7 +100,9 @@ def overrides_for(config_path: pathlib.Path, group: str, scale: str) -> list[str
     cfg = ex.load_config(config_path)
     n = SCALES[scale][group] or cfg.n_samples
     total = n * cfg.n_grid
-    chunk = 256 if group == "conditions" else 1024  # the stiff batch: ~1 min of work a chunk, saved as it goes
+    # 256 a chunk: work is saved as it goes, and a chunk that XLA:CPU hangs on (the watched worker
+    # restarts it) costs less; 1024-run chunks hung twice in the full-scale run.
+    chunk = 256
     out = [f"n_samples={n}", f"chunk_size={min(total, chunk)}", f"output.n_trajectories={min(total, MAX_TRAJECTORIES)}"]
     if scale == "small" and group == "conditions":
         out.append("t1=2.0")  # the stiff in-hypothesis batch: only a smoke check at CI size

@@ -192,17 +192,26 @@ def test_stiff_cl_gains_run_to_t1():
 KN_CONDITIONS = dict(kn1=0.125, kn2=2.384)  # 10x the (kn01)/(kn02) bounds: configs/exp_thm1_conditions.yaml
 
 
-def test_damping_gains_at_ten_times_their_bounds_run_to_t1():
+# Two draws of configs/exp_thm1_conditions.yaml that stalled (max_steps in the segment after
+# t = 0.5 s, saves every 0.2 s as in the config): the first with dq alone in the arm's block,
+# the second with (q, dq) but not tau_f.
+STALLED_DRAWS = [
+    ((3.034992, 0.185579, 0.230677, 4.256488, 1.266957), (-0.472332, -0.179717)),
+    ((3.518002, 0.195848, 0.228833, 5.983894, 1.122278), (-0.157746, -0.411773)),
+]
+
+
+@pytest.mark.parametrize("theta, q0", STALLED_DRAWS)
+def test_damping_gains_at_ten_times_their_bounds_run_to_t1(theta, q0):
     """At t = 0.5 the first recorded entry switches on the k_n2 damping (v_r ~ 3e4): the arm's
     mode jumps to about -2.3e5 1/s (Tsit5 then needs ~5e4 steps per simulated second; KenCarp5
     with only the CL block implicit stalls at max_steps). "kencarp5_arm" runs it in at most 5x
-    the default run's steps. This plant and q0, with saves every 0.2 s as in the config, stalled
-    (max_steps in the segment after 0.5 s) when only dq was in the block."""
-    system = clx.systems.TwoLinkPlanar(theta=jnp.array([3.034992, 0.185579, 0.230677, 4.256488, 1.266957]))
+    the default run's steps."""
+    system = clx.systems.TwoLinkPlanar(theta=jnp.array(theta))
     _, traj, stack = default_setup()
 
     def run(ctrl):
-        return clx.simulate(system, ctrl, traj, stack, q0=jnp.array([-0.472332, -0.179717]), theta_hat0=jnp.zeros(5),
+        return clx.simulate(system, ctrl, traj, stack, q0=jnp.array(q0), theta_hat0=jnp.zeros(5),
                             t1=4.0, n_save=21, solver="kencarp5_arm", max_steps=100_000)
 
     base, sol = run(clx.controllers.FSFB()), run(clx.controllers.FSFB(**KN_CONDITIONS))
