@@ -25,4 +25,7 @@ sampling:
   q0: {uniform: [-0.5, 0.5]}
   theta_hat0: 0.0
   theta: {relative_uniform: 0.2}
-solver: {method: kencarp5_arm, rtol: 1.0e-6, atol: 1.0e-8, max_steps: 4000000}
+# A run needs 5,000-11,000 steps in all; 7 of the first 256 draws stall in the segment after the
+# first recording instant (the damping switches on, v_r ~ 4e4) and would hold the whole batch to
+# max_steps iterations: 50,000 per segment flags them (status max_steps) without that cost.
+solver: {method: kencarp5_arm, rtol: 1.0e-6, atol: 1.0e-8, max_steps: 50000}
