@@ -329,7 +329,7 @@ def bench_ceiling(x: dict, n: int, device, n_acc: int, clx_finals: np.ndarray | 
 
 STIFF_CASES = {"default": {}, "k_theta = 10": {"k_theta": 10.0}, "Gamma x 10": {"gamma": 50.0},
                "k_n at 10x bounds": {"kn1": 0.125, "kn2": 2.384}}  # configs/exp_thm1_conditions.yaml
-# The explicit solvers need ~2e5 steps per simulated second on the k_n case (~4e6 per run): not run.
+# On the k_n case Tsit5 needs ~1e6 steps per run and the CL-only IMEX solvers stall: not run.
 VELOCITY_STIFF_ONLY = {"k_n at 10x bounds": ("kencarp5_arm",)}
 
 
@@ -609,8 +609,9 @@ def report_solvers(res: dict, sc: float) -> list[str]:
             cells = [f"{rows[(solver, c)]['steps_median']:.0f} ({rows[(solver, c)]['steps_median'] / d['steps_median']:.2f}x)"
                      if (solver, c) in rows else "-" for c in stiff]
             L.append(f"| {solver} | {d['steps_median']:.0f} | {d['max_abs_error']:.2g} | " + " | ".join(cells) + " |")
-        L.append("\n(x: the stiff case's steps over the solver's own default-gain steps. \"-\" on the k_n case: "
-                 "an explicit solver needs ~2e5 steps per simulated second there, about 4e6 per run; not run.)\n")
+        L.append("\n(x: the stiff case's steps over the solver's own default-gain steps. \"-\" on the k_n case: not "
+                 "run; Tsit5 needs ~1e6 steps per run there (108,247 for the first 2 s) and the solvers with only the "
+                 "CL block implicit stall at max_steps: benchmarks/notes.md.)\n")
     rows = res.get("vmap_alt") or []
     if rows:
         default = {r["n"]: r for r in res["vmap"] if r["controller"] == "FSFB"}

@@ -220,11 +220,12 @@ class ETDRK4(diffrax.AbstractAdaptiveSolver):
 
 
 class JacobianBlock(eqx.Module):
-    """Marks a leaf whose own Jacobian block ``d f_leaf / d leaf`` an ``IMEXKenCarp`` step takes
-    implicitly: computed by forward-mode autodiff at each step's start (the step's first stage
-    comes with it) and held fixed through the step, like a W-method's ``W``. The closed loop
-    marks the arm's ``q``, ``dq`` and the torque filter ``tau_f`` (one coupled block): its feedback mode
-    ``-M(q)^-1 (K_r + v_r + ...)`` is the stiffness left once the CL block is implicit."""
+    """Marks a leaf of the implicit block of an ``IMEXKenCarp`` step: all marked leaves form one
+    coupled block whose whole rate is implicit, with ``J = d f_block / d y_block`` by forward-mode
+    autodiff at each step's start (the step's first stage comes with it) held fixed through the
+    step, like a W-method's ``W``. The closed loop marks the arm's ``q``, ``dq`` and the torque
+    filter ``tau_f``: the feedback mode ``-M(q)^-1 (K_r + v_r + ...)`` is the stiffness left once
+    the CL block is implicit."""
 
 
 def _is_step_leaf(x) -> bool:
@@ -232,13 +233,14 @@ def _is_step_leaf(x) -> bool:
 
 
 class IMEXKenCarp(diffrax.AbstractAdaptiveSolver):
-    """Additive Runge-Kutta (Kennedy-Carpenter KenCarp 3/4/5 tableaus, from diffrax) with a
-    block-diagonal ``L`` taken implicitly and everything else explicitly: the CL block as in
-    ``ETDRK4`` (a ``ModalOperator`` leaf: diagonal solves in its modal form) and, at a
-    ``JacobianBlock`` leaf, that leaf's own Jacobian block at the step's start (a small dense
-    solve). No Newton iteration, no Jacobian of the full state; L-stable in ``L``, the pair's own
-    embedded estimate. ``variant``: 3, 4 or 5 (the default). Without FSAL: ``s`` evaluations per
-    step (the first one a linearisation where a ``JacobianBlock`` is present)."""
+    """Additive Runge-Kutta (Kennedy-Carpenter KenCarp 3/4/5 tableaus, from diffrax) with two
+    kinds of implicit part, everything else explicit: the CL block ``L v`` as in ``ETDRK4`` (a
+    ``ModalOperator`` leaf: diagonal solves in its modal form, no Newton iteration) and the whole
+    rate of the ``JacobianBlock`` leaves (``newton_steps`` simplified-Newton steps per stage with
+    ``W = I - h gamma J``, a small dense solve). No Jacobian of the full state; L-stable in both,
+    the pair's own embedded estimate, filtered through ``(I - h gamma L)^-1`` at the implicit
+    leaves. ``variant``: 3, 4 or 5 (the default). Without FSAL: ``s`` evaluations per step, plus
+    ``newton_steps`` per implicit stage and a linearisation where a ``JacobianBlock`` is present."""
 
     linear_part: Callable | None = eqx.field(static=True, default=None)
     variant: int = eqx.field(static=True, default=5)
