@@ -46,7 +46,8 @@ import clx.experiments as ex
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 CONFIGS = ROOT / "configs"
-CLX = pathlib.Path(sys.executable).parent / "clx"  # the command-line tool installed with clx
+# the command-line tool installed with clx (beside this interpreter in a virtual environment)
+CLX = next((c for c in [pathlib.Path(sys.executable).parent / "clx"] if c.exists()), None) or shutil.which("clx") or "clx"
 
 # name -> (config file, size group, side-car meta)
 EXPERIMENTS = {
