@@ -60,6 +60,7 @@ def test_absurd_gain_gives_max_steps_not_an_exception():
     assert bool(jnp.all(jnp.isnan(sol.q[sol.ts > sol.t_end])))
 
 
+@pytest.mark.slow  # ~20-40 s: behind slow to keep the default run under 10 minutes (.ci/run runs it)
 def test_huge_initial_error_diverges_and_spares_the_batch():
     system, traj, stack = default_setup()
     ctrl = clx.controllers.OFBGradient()
@@ -71,6 +72,7 @@ def test_huge_initial_error_diverges_and_spares_the_batch():
         np.testing.assert_allclose(batched.q[i], run(q0s[i]).q, rtol=1e-9, atol=1e-11)
 
 
+@pytest.mark.slow  # ~20-40 s: behind slow to keep the default run under 10 minutes (.ci/run runs it)
 def test_divergence_bound_is_configurable():
     system, traj, stack = default_setup()
     kw = dict(q0=jnp.array([0.3, -0.3]), theta_hat0=jnp.zeros(5), t1=3.0)
@@ -119,6 +121,7 @@ def test_trace_time_errors():
         clx.controllers.OFBGradient(alpha=1.0)  # FSFB's gain: not used by the OFB law
 
 
+@pytest.mark.slow  # ~20-40 s: behind slow to keep the default run under 10 minutes (.ci/run runs it)
 def test_vector_and_matrix_gains_equal_scalar_ones():
     system, traj, stack = default_setup()
     kw = dict(q0=jnp.array([0.3, -0.3]), theta_hat0=jnp.zeros(5), t1=3.0, n_save=5)

@@ -167,6 +167,7 @@ class _PDOnly(AbstractEstimateStateLaw):
         return jnp.nan
 
 
+@pytest.mark.slow  # ~20-40 s: behind slow to keep the default run under 10 minutes (.ci/run runs it)
 def test_a_law_without_structure_runs_on_the_explicit_path():
     ctrl = _PDOnly()
     system, _, _ = default_setup()
@@ -196,7 +197,7 @@ KN_CONDITIONS = dict(kn1=0.125, kn2=2.384)  # 10x the (kn01)/(kn02) bounds: conf
 # t = 0.5 s, saves every 0.2 s as in the config): the first with dq alone in the arm's block,
 # the second with (q, dq) but not tau_f.
 STALLED_DRAWS = [
-    ((3.034992, 0.185579, 0.230677, 4.256488, 1.266957), (-0.472332, -0.179717)),
+    pytest.param((3.034992, 0.185579, 0.230677, 4.256488, 1.266957), (-0.472332, -0.179717), marks=pytest.mark.slow),
     ((3.518002, 0.195848, 0.228833, 5.983894, 1.122278), (-0.157746, -0.411773)),
 ]
 
