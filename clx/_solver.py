@@ -293,13 +293,17 @@ class IMEXKenCarp(diffrax.AbstractAdaptiveSolver):
         def unpack(z):
             return {i: z[o:o + m].reshape(y_leaves[i].shape) for i, o, m in zip(block, offsets, sizes)}
 
+        def with_block(leaves, z):
+            """``leaves`` with the block's leaves replaced by the packed values ``z``."""
+            out = list(leaves)
+            for i, v in unpack(z).items():
+                out[i] = v
+            return out
+
         # The marked leaves form one coupled block: J = d f_block / d y_block at (t0, y0).
         if block:
             def block_rate(z):
-                leaves = list(y_leaves)
-                for i, v in unpack(z).items():
-                    leaves[i] = v
-                f = rate_leaves(t0, leaves)
+                f = rate_leaves(t0, with_block(y_leaves, z))
                 return pack(f), f
 
             z0 = pack(y_leaves)
@@ -313,7 +317,7 @@ class IMEXKenCarp(diffrax.AbstractAdaptiveSolver):
         modal = {i: (op, 1.0 / (1.0 - (h * gamma) * op.mu)) for i, op in enumerate(ops) if isinstance(op, ModalOperator)}
         implicit_leaves = sorted(set(modal) | set(block))
 
-        def implicit_rates(leaves, f):
+        def block_rates(f):
             """The implicit part's rate at the block's leaves: the full rate (the block is taken
             implicitly whole, forcing included)."""
             return {i: f[i] for i in block}
@@ -327,7 +331,7 @@ class IMEXKenCarp(diffrax.AbstractAdaptiveSolver):
         # leaves. With the same b for both parts, y1 = y0 + h sum_j b_j f_j; a stage's right-hand
         # side is y0 + h sum_j aE_ij f_j, plus h sum_j (aI_ij - aE_ij) f_I,j at the implicit leaves.
         rates = [f0]
-        i_rates = [implicit_rates(y_leaves, f0)]
+        i_rates = [block_rates(f0)]
         for j, (op, _) in modal.items():
             i_rates[0][j] = op.mu * op.to_modal(y_leaves[j])
         for i, c in enumerate(explicit.c):
@@ -345,20 +349,17 @@ class IMEXKenCarp(diffrax.AbstractAdaptiveSolver):
             for j in block:
                 stage[j] = stage[j] + implicit_sums[j]
             if block:
-                # Y_B = rhs + h gamma f_B(t_i, Y): simplified Newton with W = I - h gamma J from the
-                # previous stage's rate (exact in one iteration where f_B is affine in Y_B).
+                # Y_B = rhs + h gamma f_B(t_i, Y): simplified Newton with the step-start W = I - h gamma J,
+                # from the previous stage's rate as predictor (exact in one iteration where f_B is
+                # affine in Y_B and J is exact).
                 rhs = pack(stage)
                 z = rhs + (h * gamma) * pack(rates[-1])
                 for _ in range(self.newton_steps):
-                    trial = list(stage)
-                    for j, v in unpack(z).items():
-                        trial[j] = v
-                    residual = z - rhs - (h * gamma) * pack(rate_leaves(ti, trial))
+                    residual = z - rhs - (h * gamma) * pack(rate_leaves(ti, with_block(stage, z)))
                     z = z - W_inv @ residual
-                for j, v in unpack(z).items():
-                    stage[j] = v
+                stage = with_block(stage, z)
             rates.append(rate_leaves(ti, stage))
-            i_rates.append({**implicit_rates(stage, rates[-1]), **modal_rates})
+            i_rates.append({**block_rates(rates[-1]), **modal_rates})
         y1 = treedef.unflatten([y + h * d for y, d in zip(y_leaves, combine(explicit.b_sol, rates))])
         error = [h * d for d in combine(explicit.b_error, rates)]
         # The estimate filtered through (I - h gamma L)^-1 at the implicit leaves (Shampine's filter,
@@ -367,7 +368,6 @@ class IMEXKenCarp(diffrax.AbstractAdaptiveSolver):
         for j, (op, w) in modal.items():
             error[j] = op.from_modal(w * op.to_modal(error[j]))
         if block:
-            for j, v in unpack(W_inv @ pack(error)).items():
-                error[j] = v
+            error = with_block(error, W_inv @ pack(error))
         y_error = treedef.unflatten(error)
         return y1, y_error, dict(y0=y0, y1=y1), solver_state, diffrax.RESULTS.successful
