@@ -47,7 +47,8 @@ import clx.experiments as ex
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 CONFIGS = ROOT / "configs"
 # the command-line tool installed with clx (beside this interpreter in a virtual environment)
-CLX = next((c for c in [pathlib.Path(sys.executable).parent / "clx"] if c.exists()), None) or shutil.which("clx") or "clx"
+_BESIDE = pathlib.Path(sys.executable).parent / "clx"
+CLX = str(_BESIDE) if _BESIDE.exists() else shutil.which("clx") or "clx"
 
 # name -> (config file, size group, side-car meta)
 EXPERIMENTS = {
