@@ -734,7 +734,9 @@ def report(res: dict) -> str:
             L.append(f"| 10^6 runs in chunks, peak memory < 4 GiB | ran {r['n']:,} runs ({r['n_chunks']} chunks of "
                      f"{r['chunk_size']}, {r.get('devices_used', 1)} devices): {r['wall_s'] / 60:.1f} min, "
                      f"{r['runs_per_s']:.0f} runs/s, peak RSS {r['peak_rss_mib']:.0f} MiB{ext} | "
-                     f"{'memory: yes' if r['peak_rss_mib'] < 4096 else 'no'}; 10^6 itself not run |")
+                     f"{'memory: yes' if r['peak_rss_mib'] < 4096 else 'no'}"
+                     f"{'' if r['n'] >= 1_000_000 else '; 10^6 itself not run'}"
+                     f"{'; time: yes' if r['n'] >= 1_000_000 and r['wall_s'] < 600 else ''} |")
     L.append("")
     if "million" in res:
         m = res["million"]
@@ -777,7 +779,8 @@ def main(argv=None):
     p.add_argument("--acc-runs", type=int, default=8, help="runs for the accuracy match of the RK4 ceiling")
     p.add_argument("--probe-n", type=int, default=4096, help="batch size of the compile-cache probe")
     p.add_argument("--no-probe", action="store_true")
-    p.add_argument("--alt-solver", default="kencarp5", help="solver of the extra FSFB rows (clx.SOLVERS)")
+    p.add_argument("--alt-solver", default="tsit5", help="solver of the extra FSFB rows (clx.SOLVERS; the "
+                   "default rows use clx's default, \"auto\": kencarp5 for FSFB)")
     p.add_argument("--alt-sizes", default="256,4096", help="FSFB batch sizes also run with --alt-solver")
     p.add_argument("--peer-runs", type=int, default=32, help="runs of each numba+scipy peer (split over the cores)")
     p.add_argument("--quick", action="store_true", help="smoke test: small sizes, written to a temporary folder")

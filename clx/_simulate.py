@@ -13,7 +13,7 @@ import jax.tree_util as jtu
 import numpy as np
 
 from ._controller import AbstractController, Desired, Filters, Measurement
-from ._misc import as_float_array
+from ._misc import as_float_array, is_concrete
 from ._rk import unrolled
 from ._solver import ETDRK4, IMEXKenCarp, JacobianBlock, cl_operator
 from ._stepsize import GuardedController, diverged, rms_norm
@@ -148,23 +148,42 @@ def closed_loop_arm_linear_part(t, s: ClosedLoopState, args) -> ClosedLoopState:
     return ops
 
 
-SOLVERS = ("etdrk4", "kencarp5", "kencarp5_arm", "kencarp4", "tsit5")
+SOLVERS = ("auto", "etdrk4", "kencarp5", "kencarp5_arm", "kencarp4", "tsit5")
 
 
-DEFAULT_SOLVER = "tsit5"  # why: benchmarks/notes.md, "The solver (issue 9)" sections
+DEFAULT_SOLVER = "auto"  # why: benchmarks/notes.md, "The solver (issue 9)" sections
 
 
-def resolve_solver(solver) -> diffrax.AbstractSolver:
-    """``None``: ``DEFAULT_SOLVER``. ``"kencarp5"``: ``IMEXKenCarp`` with the closed loop's CL
-    operator implicit (the choice for stiff CL gains); ``"kencarp5_arm"``: the arm's ``(q, dq, tau_f)`` block
-    implicit too (the choice for large damping gains); ``"kencarp4"``, ``"etdrk4"``: the other
-    structured solvers; ``"tsit5"``: explicit Tsit5. A diffrax solver is used as given (explicit
-    RK tableaus with unrolled stages); an unbound ``IMEXKenCarp`` or ``ETDRK4`` gets the closed
-    loop's operator."""
+def auto_solver(controller: AbstractController, ctrl_state) -> str:
+    """The ``"auto"`` choice: ``"kencarp5"`` for a law that exposes its CL block through
+    ``cl_gain`` (measured 1.2-1.5x faster than Tsit5 at the default gains, and stiffness-insensitive
+    in ``k_theta`` and ``Gamma``), ``"tsit5"`` for one that does not or whose ``k_theta`` is
+    concretely zero (there KenCarp5 would run its 8-stage explicit part alone, where Tsit5 needs 6
+    evaluations a step). ``ctrl_state``: the law's initial state, or its shapes
+    (``jax.ShapeDtypeStruct``s): only the structure of ``cl_gain(ctrl_state)`` is read. A traced
+    ``k_theta`` (a sampled gain under ``vmap``) counts as non-zero."""
+    k_theta = getattr(controller, "k_theta", None)
+    no_cl = k_theta is not None and is_concrete(k_theta) and not np.any(np.asarray(k_theta))
+    exposes_cl = bool(jtu.tree_leaves(jax.eval_shape(controller.cl_gain, ctrl_state)))
+    return "kencarp5" if exposes_cl and not no_cl else "tsit5"
+
+
+def resolve_solver(solver, controller: AbstractController | None = None, init_state=None) -> diffrax.AbstractSolver:
+    """``None``: ``DEFAULT_SOLVER``. ``"auto"``: ``auto_solver(controller, ...)`` on the shapes of
+    ``init_state()`` (a function giving the law's initial state, traced abstractly).
+    ``"kencarp5"``: ``IMEXKenCarp`` with the closed loop's CL operator implicit (the choice for
+    stiff CL gains); ``"kencarp5_arm"``: the arm's ``(q, dq, tau_f)`` block implicit too (the
+    choice for large damping gains); ``"kencarp4"``, ``"etdrk4"``: the other structured solvers;
+    ``"tsit5"``: explicit Tsit5. A diffrax solver is used as given (explicit RK tableaus with
+    unrolled stages); an unbound ``IMEXKenCarp`` or ``ETDRK4`` gets the closed loop's operator."""
     if solver is None or isinstance(solver, str):
         name = DEFAULT_SOLVER if solver is None else solver.lower()
         if name not in SOLVERS:
             raise ValueError(f"solver must be one of {SOLVERS} or a diffrax solver, got {solver!r}")
+        if name == "auto":
+            if controller is None:
+                raise ValueError('solver "auto" needs the controller and its initial state')
+            name = auto_solver(controller, jax.eval_shape(init_state))
         if name == "etdrk4":
             solver = ETDRK4()
         elif name == "kencarp5_arm":
@@ -206,8 +225,9 @@ def simulate(
     ``q0``, ``theta_hat0``: initial joint positions and parameter estimate; ``dq0`` defaults to
     zero (Assumption 1; a non-zero value is a deliberate violation, flagged by
     ``Solution.assumption1``). ``ts``: save times (default ``n_save`` points on ``[0, t1]``).
-    ``solver``: a name in ``clx.SOLVERS`` (default ``"tsit5"``; ``"kencarp5"``: ``clx.IMEXKenCarp``,
-    the CL term implicit, the rest explicit) or any diffrax solver, with a PID step-size controller;
+    ``solver``: a name in ``clx.SOLVERS`` (default ``"auto"``: ``"kencarp5"``, i.e. ``clx.IMEXKenCarp``
+    with the CL term implicit and the rest explicit, for a law that exposes ``cl_gain``, else
+    ``"tsit5"``; see ``clx.auto_solver``) or any diffrax solver, with a PID step-size controller;
     ``max_steps`` bounds each segment between recording instants. The run never raises on a
     numerical failure: ``Solution.status`` says ``ok``, ``max_steps`` or ``diverged``.
     ``t1``, tolerances and sizes are static (Python numbers); arrays may be traced, so
@@ -235,6 +255,14 @@ def simulate(
         t_np = np.asarray(ts)
         if t_np[0] < 0 or t_np[-1] > t1 or np.any(np.diff(t_np) < 0):
             raise ValueError(f"ts must be non-decreasing within [0, t1={t1}]")
+
+    def init_state():
+        meas = measure(controller, q0, dq0, 0.0, perturbation)
+        return controller.init(meas, desired(system, trajectory, 0.0, controller.needs_regressor_rate), theta_hat0)
+
+    # Resolved here, where the law's gains are still concrete values (inside the jitted solve they
+    # are traced, and a concrete k_theta = 0 could no longer be seen by "auto").
+    solver = resolve_solver(solver, controller, init_state)
     for name, value in (("rtol", rtol), ("atol", atol), ("divergence_bound", divergence_bound)):
         if not float(value) > 0:
             raise ValueError(f"{name} must be positive, got {value}")
@@ -250,7 +278,7 @@ def simulate(
             ts,
             schedule(stack, t1),
             t1,
-            resolve_solver(solver),
+            solver,
             float(rtol),
             float(atol),
             int(max_steps),

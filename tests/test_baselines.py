@@ -69,6 +69,7 @@ def test_model_is_required_and_checked(make):
 # --- no_cl --------------------------------------------------------------------------------------
 
 
+@pytest.mark.slow  # ~30 s: behind slow to keep the default run under 10 minutes on 2 cores (.ci/run runs it)
 def test_no_cl_equals_fsfb_with_k_theta_zero():
     a = _run(clx.controllers.NoCL())
     b = _run(clx.controllers.FSFB(k_theta=0.0))

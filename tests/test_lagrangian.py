@@ -276,7 +276,8 @@ def _assert_ok(folder, n):
 
 
 @pytest.mark.parametrize(
-    "config,n", [("two_link_vertical.yaml", 2), pytest.param("three_link_planar.yaml", 3, marks=pytest.mark.slow)]
+    "config,n",  # ~26 s and longer each: behind slow to keep the default run under 10 minutes on 2 cores
+    [pytest.param("two_link_vertical.yaml", 2, marks=pytest.mark.slow), pytest.param("three_link_planar.yaml", 3, marks=pytest.mark.slow)],
 )
 def test_montecarlo_config_runs(config, n, tmp_path):
     folder = clx.run_experiment(ROOT / "configs" / config, tmp_path / "out", overrides=SMALL, progress=False)

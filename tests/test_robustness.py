@@ -35,9 +35,13 @@ def runs(tmp_path_factory):
         exact=run(root / "exact", "n_samples=4", "chunk_size=4"),
         zero=run(root / "zero", "n_samples=4", "chunk_size=4", ZERO),
         noise4=run(root / "noise4", "n_samples=2", "chunk_size=4", NOISE),
-        noise2=run(root / "noise2", "n_samples=2", "chunk_size=2", NOISE),
     )
     return out
+
+
+@pytest.fixture(scope="module")
+def noise2(tmp_path_factory):
+    return run(tmp_path_factory.mktemp("robust") / "noise2", "n_samples=2", "chunk_size=2", NOISE)
 
 
 def test_all_zero_levels_give_exactly_the_exact_table(runs):
@@ -52,14 +56,19 @@ def test_all_zero_levels_give_exactly_the_exact_table(runs):
     assert exact["ultimate_bound_holds"].dtype == bool
 
 
-def test_noise_table_reproducible_and_independent_of_the_chunk_size(runs):
-    a, b = summary(runs["noise4"]), summary(runs["noise2"])
+@pytest.mark.slow  # another XLA program (~20 s): the default run stays under 10 minutes on 2 cores
+def test_noise_table_independent_of_the_chunk_size(runs, noise2):
+    a, b = summary(runs["noise4"]), summary(noise2)
     assert list(a.columns) == list(b.columns) and list(a["status"]) == list(b["status"])
     inputs = [c for c in a.columns if c.startswith(("q0_", "theta_", "m1", "m2", "sample")) or c in LEVELS]
     pd.testing.assert_frame_equal(a[inputs], b[inputs], check_exact=True)
     floats = [c for c in a.columns if a[c].dtype.kind == "f" and c not in inputs]
     # another batch size is another XLA program: equal to rounding (as tests/test_montecarlo.py)
     np.testing.assert_allclose(a[floats].to_numpy(), b[floats].to_numpy(), rtol=1e-7, atol=1e-12)
+
+
+def test_zero_noise_is_the_exact_loop_and_noise_reaches_it(runs):
+    a = summary(runs["noise4"])
     assert a["noise_rms"].tolist() == [0.0, 0.0, 0.003, 0.003]
     # grid point 0 (noise 0) is the exact loop on the same draws (common random numbers), to rounding
     exact = summary(runs["exact"]).iloc[:2].reset_index(drop=True)

@@ -29,6 +29,7 @@ def test_vmap_equals_single_runs(make):
     assert float(jnp.max(jnp.abs(batched.q[0] - batched.q[1]))) > 1e-3
 
 
+@pytest.mark.slow  # ~30 s: behind slow to keep the default run under 10 minutes on 2 cores (.ci/run runs it)
 def test_same_inputs_give_bit_identical_outputs():
     system, traj, stack = default_setup()
     run = jax.jit(jax.vmap(lambda q0: clx.simulate(system, clx.controllers.OFBComposite(), traj, stack, q0=q0,

@@ -178,6 +178,21 @@ def test_a_law_without_structure_runs_on_the_explicit_path():
     np.testing.assert_allclose(sol.theta_hat, ref.theta_hat, atol=1e-6)
 
 
+@pytest.mark.parametrize(
+    "name, expected", [("FSFB", "kencarp5"), ("NoCL", "tsit5"), ("PDOnly", "tsit5"), ("SlotineLi_k0", "tsit5")]
+)
+def test_the_default_solver_is_kencarp5_where_the_law_exposes_its_cl_block_else_tsit5(name, expected):
+    """The default (``"auto"``) run is the named solver's run, step for step; a law without
+    ``cl_gain``, or with a concrete ``k_theta = 0``, stays on Tsit5."""
+    model = clx.systems.TwoLinkPlanar()
+    ctrl = {**_controllers(), "PDOnly": _PDOnly(), "SlotineLi_k0": clx.controllers.SlotineLi(model=model, k_theta=0.0)}[name]
+    auto, named = _run(ctrl, None, t1=1.0, rtol=1e-6), _run(ctrl, expected, t1=1.0, rtol=1e-6)
+    assert clx.DEFAULT_SOLVER == "auto"
+    assert int(auto.num_steps) == int(named.num_steps)
+    np.testing.assert_array_equal(auto.theta_hat, named.theta_hat)
+    np.testing.assert_array_equal(auto.q, named.q)
+
+
 def test_stiff_cl_gains_run_to_t1():
     """k_theta = 10 and Gamma x 10 (Tsit5: ~9.5x the steps each) cost at most 2x the default run's
     steps (measured at t1 = 20: 1.07x and 1.47x). One compiled program: gains are array leaves."""

@@ -34,10 +34,11 @@ def test_lambda_min_known_before_run_and_positive():
 
 
 def test_only_recorded_entries_take_part():
-    """Before t_1 nothing is recorded, so the run equals one with k_theta = 0."""
+    """Before t_1 nothing is recorded, so the run equals one with k_theta = 0 (one solver for both:
+    the default would run k_theta = 0 on Tsit5)."""
     system, traj, _ = default_setup()
     stack = clx.Stack(times=jnp.linspace(2.0, 5.0, 10))
-    kw = dict(q0=jnp.array([0.3, -0.3]), theta_hat0=jnp.zeros(5), t1=1.9, rtol=1e-10, atol=1e-12)
+    kw = dict(q0=jnp.array([0.3, -0.3]), theta_hat0=jnp.zeros(5), t1=1.9, rtol=1e-10, atol=1e-12, solver="kencarp5")
     a = clx.simulate(system, clx.controllers.FSFB(k_theta=1.0), traj, stack, **kw)
     b = clx.simulate(system, clx.controllers.FSFB(k_theta=0.0), traj, stack, **kw)
     np.testing.assert_allclose(a.theta_hat, b.theta_hat, rtol=1e-9, atol=1e-12)
@@ -49,6 +50,7 @@ def test_only_recorded_entries_take_part():
     assert float(jnp.max(jnp.abs(a.theta_hat[-1] - b.theta_hat[-1]))) > 1e-3
 
 
+@pytest.mark.slow  # ~30 s: behind slow to keep the default run under 10 minutes on 2 cores (.ci/run runs it)
 def test_refreshed_stack_swaps_completed_windows():
     system, traj, _ = default_setup()
     period = 4.0

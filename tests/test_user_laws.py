@@ -66,6 +66,7 @@ def sigma_single():
     return jax.jit(lambda q0, sigma: _run(sigma_mod.SigmaMod(sigma=sigma), q0))
 
 
+@pytest.mark.slow  # ~30 s: behind slow to keep the default run under 10 minutes on 2 cores (.ci/run runs it)
 def test_sigma_zero_equals_no_cl_sample_for_sample(sigma_batch):
     no_cl = jax.vmap(lambda q0: _run(clx.controllers.NoCL(), q0))(Q0S)
     user = sigma_batch(Q0S, jnp.zeros(3))
@@ -96,6 +97,7 @@ class UserSinusoidRamp(clx.trajectories.AbstractTrajectory):
         return self.amplitude * jnp.sin(self.frequency * t) * (1.0 - jnp.exp(-self.ramp * t**3))
 
 
+@pytest.mark.slow  # ~18 s: behind slow to keep the default run under 10 minutes on 2 cores (.ci/run runs it)
 def test_user_trajectory_equal_to_sinusoid_ramp_gives_the_same_run(sigma_single):
     user = check_user_trajectory(UserSinusoidRamp, {"amplitude": [0.7, 1.2]}, SYSTEM)
     for t in (0.0, 0.8, 2.9):

@@ -48,6 +48,7 @@ class ShiftedRamp(clx.trajectories.AbstractTrajectory):
         return clx.trajectories.SinusoidRamp().position(t + 1.0)
 
 
+@pytest.mark.slow  # ~17 s: behind slow to keep the default run under 10 minutes on 2 cores (.ci/run runs it)
 def test_dropping_psi0_constant_breaks_the_match():
     """The paper drops psi(0) = th(0) - Gamma Y_d(0)^T e(0). Run the velocity-free law both ways
     (Y_d(0) != 0, e(0) != 0): with psi(0) it follows the derivative form started at th(0); with

@@ -30,8 +30,8 @@ Schema (defaults in brackets)::
     stack:      {times: [t1, ..., tN] | {linspace: [start, stop, N]}, refresh: null | {period: T}}
     sampling:   q0 [0.0], theta ["nominal"], theta_hat0 [0.0], dq0 [0.0],
                 violate_assumption1: bool [false]  (needed to give a non-zero dq0)
-    solver:     {method [tsit5] (tsit5 | kencarp5 | kencarp5_arm | kencarp4 | etdrk4), rtol [1e-6], atol [1e-8],
-                 max_steps [100000], divergence_bound [1e6]}
+    solver:     {method [auto] (auto | tsit5 | kencarp5 | kencarp5_arm | kencarp4 | etdrk4),
+                 rtol [1e-6], atol [1e-8], max_steps [100000], divergence_bound [1e6]}
     output:     {n_save [101], n_trajectories [8], hist_bins [240], hist_range [[-14, 6]],
                  plots [true]}
     success:    {e_final [0.01], theta_tilde_final [null]}   a sample succeeds when its status
@@ -166,7 +166,7 @@ class SamplingConfig(_Strict):
 
 
 class SolverConfig(_Strict):
-    method: Literal["tsit5", "kencarp5", "kencarp5_arm", "kencarp4", "etdrk4"] = "tsit5"  # clx.SOLVERS
+    method: Literal["auto", "tsit5", "kencarp5", "kencarp5_arm", "kencarp4", "etdrk4"] = "auto"  # clx.SOLVERS
     rtol: float = Field(1e-6, gt=0)
     atol: float = Field(1e-8, gt=0)
     max_steps: int = Field(100_000, gt=0)
