@@ -27,6 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import _linalg as linalg
 from ._misc import as_float_array, is_concrete
 from ._system import AbstractSystem
 from ._types import Array, Float, InertiaMatrix, JointVector, ParamVector, Scalar
@@ -285,7 +286,7 @@ def _residuals(system, s):
         M = system.M(q)
         out["symmetric"] = rel(M - M.T, M)
         Ms = 0.5 * (M + M.T)
-        eig = jnp.linalg.eigvalsh(Ms)
+        eig = linalg.eigvalsh(Ms)
         out["eig_min"] = eig[0]
         out["eig_max"] = eig[-1]
         Mdot = jax.jvp(system.M, (q,), (dq,))[1]

@@ -8,6 +8,7 @@ The second half measures SPEC section 7's corrected claims, about the CL fixed p
 import jax
 import jax.numpy as jnp
 
+from . import _linalg as linalg
 from ._controller import AbstractController
 from ._misc import spectral_norm
 from ._system import AbstractSystem, inertia_bounds
@@ -98,9 +99,9 @@ def stack_fixed_point(stack_Y, stack_U, stack_recorded) -> Float[Array, " p"]:
 
     memory = StackMemory(Y=stack_Y, U=stack_U, rho=jnp.zeros(stack_recorded.shape, stack_U.dtype), recorded=stack_recorded)
     cl = CLTerm.from_memory(memory)
-    eig = jnp.linalg.eigvalsh(cl.A)
+    eig = linalg.eigvalsh(cl.A)
     well_posed = eig[0] > 1e-12 * jnp.maximum(eig[-1], 1e-300)
-    x = jnp.linalg.solve(jnp.where(well_posed, cl.A, jnp.eye(cl.A.shape[0])), cl.b)
+    x = linalg.solve(jnp.where(well_posed, cl.A, jnp.eye(cl.A.shape[0])), cl.b)
     return jnp.where(well_posed, x, jnp.nan)
 
 
@@ -134,7 +135,7 @@ def ultimate_bound(stack_Y, stack_U, stack_recorded, theta) -> Scalar:
     Y, U, mask = _active_entries(stack_Y, stack_U, stack_recorded)
     w = mask.astype(Y.dtype)
     A = jnp.einsum("i,inp,inq->pq", w, Y, Y)
-    eig = jnp.linalg.eigvalsh(A)
+    eig = linalg.eigvalsh(A)
     well_posed = eig[0] > 1e-12 * jnp.maximum(eig[-1], 1e-300)
     omega = jnp.linalg.norm(U - jnp.einsum("inp,p->in", Y, theta), axis=-1)
     total = jnp.sum(w * spectral_norm(Y) * omega)

@@ -4,6 +4,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._linalg import eigvalsh
 from ._types import Array, GainLike
 
 
@@ -58,7 +59,7 @@ def gain_matrix(gain: Array, dim: int) -> Array:
 
 
 def gain_eig_range(gain: Array, dim: int) -> tuple[Array, Array]:
-    eig = jnp.linalg.eigvalsh(gain_matrix(gain, dim))
+    eig = eigvalsh(gain_matrix(gain, dim))
     return eig[0], eig[-1]
 
 
@@ -66,29 +67,6 @@ def polynomial(coefficients: Array, s: Array) -> Array:
     """``c0 + c1 s + c2 s^2 + ...`` (coefficients lowest order first): the bounding functions
     ``rho(s)`` (default ``(1, 1)``, the affine ``1 + s``)."""
     return jnp.polyval(coefficients[::-1], s)
-
-
-def spd_solve(A: Array, b: Array) -> Array:
-    """Solve ``A x = b`` for a small symmetric positive-definite ``A`` by an unrolled Cholesky
-    factorisation. Under vmap on CPU this is several times faster than LAPACK's per-matrix
-    calls (and, measured, than Cramer's rule for 2x2); larger systems fall back to
-    ``jnp.linalg.solve``."""
-    n = A.shape[-1]
-    if n > 8:
-        return jnp.linalg.solve(A, b)
-    L = [[None] * n for _ in range(n)]
-    for j in range(n):
-        d = A[j, j] - sum(L[j][k] ** 2 for k in range(j))
-        L[j][j] = jnp.sqrt(d)
-        for i in range(j + 1, n):
-            L[i][j] = (A[i, j] - sum(L[i][k] * L[j][k] for k in range(j))) / L[j][j]
-    y = [None] * n
-    for i in range(n):
-        y[i] = (b[i] - sum(L[i][k] * y[k] for k in range(i))) / L[i][i]
-    x = [None] * n
-    for i in reversed(range(n)):
-        x[i] = (y[i] - sum(L[k][i] * x[k] for k in range(i + 1, n))) / L[i][i]
-    return jnp.stack(x)
 
 
 def spectral_norm(Y: Array) -> Array:

@@ -50,6 +50,7 @@ import jax.numpy as jnp
 import jax.tree_util as jtu
 import numpy as np
 
+from . import _linalg as linalg
 from ._types import Array, Float
 
 _SERIES_TERMS = 18  # phi_k(z) by its Taylor series for |z| < 1: remainder below 1e-17
@@ -78,12 +79,10 @@ def cl_operator(k_theta, G: Float[Array, "p p"], A: Float[Array, "p p"]) -> Moda
     """``L = -k_theta G A`` in modal form, for symmetric positive-definite ``G`` and symmetric
     positive-semidefinite ``A`` (``G A`` is similar to ``C^T A C``, so its spectrum is real)."""
     G, A, k_theta = jax.lax.stop_gradient((G, A, k_theta))
-    C = jnp.linalg.cholesky(0.5 * (G + G.T))
-    S = C.T @ A @ C
-    lam, Q = jnp.linalg.eigh(0.5 * (S + S.T))
+    C = linalg.cholesky(0.5 * (G + G.T))
+    lam, Q = linalg.eigh(C.T @ A @ C)  # every segment: unrolled sweeps (measured 9 % of a run faster than the loop form)
     V = C @ Q
-    V_inv = jax.scipy.linalg.solve_triangular(C, jnp.eye(C.shape[0], dtype=C.dtype), lower=True)
-    V_inv = Q.T @ V_inv
+    V_inv = Q.T @ linalg.lower_triangular_inverse(C)
     return ModalOperator(V=V, mu=-k_theta * lam, V_inv=V_inv)
 
 
@@ -309,7 +308,7 @@ class IMEXKenCarp(diffrax.AbstractAdaptiveSolver):
             z0 = pack(y_leaves)
             _, tangent, f0 = jax.linearize(block_rate, z0, has_aux=True)
             J = jax.vmap(tangent, out_axes=1)(jnp.eye(z0.shape[0], dtype=z0.dtype))
-            W_inv = jnp.linalg.inv(jnp.eye(z0.shape[0], dtype=z0.dtype) - (h * gamma) * J)
+            W_inv = linalg.inv(jnp.eye(z0.shape[0], dtype=z0.dtype) - (h * gamma) * J)
         else:
             f0 = rate_leaves(t0, y_leaves)
         # At a CL leaf the implicit rates are kept in L's modal coordinates (L Y = V (mu z)), so a

@@ -13,6 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import _linalg as linalg
 from ._misc import as_float_array, is_concrete, spectral_norm
 from ._types import Array, Bool, Float, Int, ParamMatrix, ParamVector, Scalar
 
@@ -199,7 +200,7 @@ def information_matrix(Y: Float[Array, "N n p"], mask: Bool[Array, " N"] | None 
 def lambda_min(Y: Float[Array, "N n p"], mask: Bool[Array, " N"] | None = None) -> Scalar:
     """``lambda_min(sum_i Y_i^T Y_i)`` over the (masked) entries: positive iff they identify all
     parameters."""
-    return jnp.linalg.eigvalsh(information_matrix(Y, mask))[0]
+    return linalg.eigvalsh(information_matrix(Y, mask))[0]
 
 
 def rank_deficient(Y: Float[Array, "N n p"], mask: Bool[Array, " N"] | None = None) -> Bool[Array, ""]:
@@ -207,7 +208,7 @@ def rank_deficient(Y: Float[Array, "N n p"], mask: Bool[Array, " N"] | None = No
     eigenvalue is at most ``p eps lambda_max`` (numpy's ``matrix_rank`` tolerance), so the entries
     do not identify every parameter. ``Solution``'s ``rank_deficient(sol.stack_Y[0],
     sol.stack_recorded[0])`` asks it of what a run recorded."""
-    eig = jnp.linalg.eigvalsh(information_matrix(Y, mask))
+    eig = linalg.eigvalsh(information_matrix(Y, mask))
     p = Y.shape[-1]
     return eig[0] <= p * jnp.finfo(eig.dtype).eps * jnp.maximum(eig[-1], 0.0)
 

@@ -7,7 +7,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._misc import spd_solve
+from ._linalg import spd_solve
 from ._types import Array, Float, InertiaMatrix, JointVector, ParamVector, Regressor
 
 

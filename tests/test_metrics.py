@@ -205,7 +205,8 @@ def test_corrected_metrics_are_traceable_and_nan_for_a_failed_run(long_run):
     eager = clx.corrected_claim_metrics(*args, jnp.int32(0))
     jitted = jax.jit(clx.corrected_claim_metrics)(*args, jnp.int32(0))
     for key in eager:
-        np.testing.assert_allclose(jitted[key], eager[key], rtol=1e-12)
+        # same formulas, other rounding (XLA fuses the jitted ones): theta* is O(1), differences O(eps)
+        np.testing.assert_allclose(jitted[key], eager[key], rtol=1e-12, atol=1e-13)
     failed = jax.jit(clx.corrected_claim_metrics)(*args, jnp.int32(2))
     assert np.isnan(float(failed["theta_star_error_final"])) and np.isnan(float(failed["certified_rate_star"]))
     assert not bool(failed["ultimate_bound_holds"])

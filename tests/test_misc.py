@@ -6,7 +6,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from clx._misc import cos, sin, spd_solve, spectral_norm
+from clx._linalg import spd_solve
+from clx._misc import cos, sin, spectral_norm
 
 _sin, _cos = jax.jit(jax.vmap(sin)), jax.jit(jax.vmap(cos))
 

@@ -40,6 +40,7 @@ def test_same_inputs_give_bit_identical_outputs():
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
 
 
+@pytest.mark.slow  # ~30 s: behind slow to keep the default run under 10 minutes on 2 cores (.ci/run runs it)
 def test_vmap_over_plant_parameters_and_gains():
     _, traj, stack = default_setup()
     thetas = jnp.array([[3.473, 0.196, 0.242, 5.3, 1.1], [3.0, 0.25, 0.2, 4.0, 1.5]])

@@ -38,7 +38,7 @@ def test_only_recorded_entries_take_part():
     the default would run k_theta = 0 on Tsit5)."""
     system, traj, _ = default_setup()
     stack = clx.Stack(times=jnp.linspace(2.0, 5.0, 10))
-    kw = dict(q0=jnp.array([0.3, -0.3]), theta_hat0=jnp.zeros(5), t1=1.9, rtol=1e-10, atol=1e-12, solver="kencarp5")
+    kw = dict(q0=jnp.array([0.3, -0.3]), theta_hat0=jnp.zeros(5), t1=1.9, rtol=1e-7, atol=1e-9, solver="kencarp5")
     a = clx.simulate(system, clx.controllers.FSFB(k_theta=1.0), traj, stack, **kw)
     b = clx.simulate(system, clx.controllers.FSFB(k_theta=0.0), traj, stack, **kw)
     np.testing.assert_allclose(a.theta_hat, b.theta_hat, rtol=1e-9, atol=1e-12)

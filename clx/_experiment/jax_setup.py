@@ -23,7 +23,9 @@ def configure_xla_cpu() -> bool:
     With it on, executing a large vmapped chunk can wedge: every worker thread parks on a futex
     and the call never returns (seen with 1024-sample chunks of the theorem configs on jaxlib
     0.10.2; also PyAutoFit issues 1528/1530). Single-threaded Eigen costs nothing measurable
-    here (the work is small matrices, batched). XLA reads the flag when the backend starts, so
+    here (the work is small matrices, batched). A second cause of the same wedge, which this flag
+    does not prevent, is jaxlib's batched LAPACK kernels waiting on the same pool; a run's program
+    holds none (``clx._linalg``). XLA reads the flag when the backend starts, so
     this must run before the first computation; returns False (and warns) when it is too late."""
     global _warned
     current = os.environ.get("XLA_FLAGS", "")
