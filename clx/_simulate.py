@@ -156,8 +156,9 @@ DEFAULT_SOLVER = "auto"  # why: benchmarks/notes.md, "The solver (issue 9)" sect
 
 def auto_solver(controller: AbstractController, ctrl_state) -> str:
     """The ``"auto"`` choice: ``"kencarp5"`` for a law that exposes its CL block through
-    ``cl_gain`` (measured 1.2-1.5x faster than Tsit5 at the default gains, and stiffness-insensitive
-    in ``k_theta`` and ``Gamma``), ``"tsit5"`` for one that does not or whose ``k_theta`` is
+    ``cl_gain`` (at the default gains 1.07-1.46x faster than Tsit5 on 20-s runs, 0.89x on 8-s
+    ones; stiffness-insensitive in ``k_theta`` and ``Gamma``: benchmarks/notes.md, third round),
+    ``"tsit5"`` for one that does not or whose ``k_theta`` is
     concretely zero (there KenCarp5 would run its 8-stage explicit part alone, where Tsit5 needs 6
     evaluations a step). ``ctrl_state``: the law's initial state, or its shapes
     (``jax.ShapeDtypeStruct``s): only the structure of ``cl_gain(ctrl_state)`` is read. A traced
