@@ -66,6 +66,12 @@ def measure(controller: AbstractController, q, dq, t=None, perturbation=None) ->
     return Measurement(q=q, dq=dq if controller.uses_velocity else None)
 
 
+def initial_controller_state(system, controller, trajectory, q0, dq0, theta_hat0, perturbation=None):
+    """The law's state at ``t = 0`` from the first measurement and the desired signals."""
+    des0 = desired(system, trajectory, 0.0, controller.needs_regressor_rate)
+    return controller.init(measure(controller, q0, dq0, 0.0, perturbation), des0, theta_hat0)
+
+
 def closed_loop(t, s: ClosedLoopState, args, perturbation=None) -> tuple[ClosedLoopState, JointVector, Desired]:
     """Time derivative of the closed-loop state, with the torque and desired signals at ``t``."""
     system, controller, trajectory, cl = args
@@ -256,14 +262,12 @@ def simulate(
         t_np = np.asarray(ts)
         if t_np[0] < 0 or t_np[-1] > t1 or np.any(np.diff(t_np) < 0):
             raise ValueError(f"ts must be non-decreasing within [0, t1={t1}]")
-
-    def init_state():
-        meas = measure(controller, q0, dq0, 0.0, perturbation)
-        return controller.init(meas, desired(system, trajectory, 0.0, controller.needs_regressor_rate), theta_hat0)
-
     # Resolved here, where the law's gains are still concrete values (inside the jitted solve they
     # are traced, and a concrete k_theta = 0 could no longer be seen by "auto").
-    solver = resolve_solver(solver, controller, init_state)
+    solver = resolve_solver(
+        solver, controller,
+        lambda: initial_controller_state(system, controller, trajectory, q0, dq0, theta_hat0, perturbation),
+    )
     for name, value in (("rtol", rtol), ("atol", atol), ("divergence_bound", divergence_bound)):
         if not float(value) > 0:
             raise ValueError(f"{name} must be positive, got {value}")
@@ -327,8 +331,7 @@ def _simulate(
     dtype = q0.dtype
     Y = stack_regressors(system, trajectory, stack, controller.beta, sched.num_windows)
     memory0 = StackMemory.empty(Y)
-    des0 = desired(system, trajectory, 0.0, controller.needs_regressor_rate)
-    ctrl0 = controller.init(measure(controller, q0, dq0, 0.0, perturbation), des0, theta_hat0)
+    ctrl0 = initial_controller_state(system, controller, trajectory, q0, dq0, theta_hat0, perturbation)
     state0 = ClosedLoopState(
         q=q0, dq=dq0, tau_f=jnp.zeros((n,), dtype), Y_df=jnp.zeros((n, p), dtype), ctrl=ctrl0
     )
