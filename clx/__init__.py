@@ -1,21 +1,20 @@
 """clx: adaptive controllers of Euler-Lagrange systems, simulated by the thousands in JAX."""
 
 from . import controllers as controllers, systems as systems, trajectories as trajectories
-from ._simulate import (
-    STATUS_NAMES as STATUS_NAMES,
+from ._closed_loop import (
     ClosedLoopState as ClosedLoopState,
-    Solution as Solution,
-    Status as Status,
     closed_loop as closed_loop,
-    DEFAULT_SOLVER as DEFAULT_SOLVER,
-    SOLVERS as SOLVERS,
-    auto_solver as auto_solver,
-    closed_loop_linear_part as closed_loop_linear_part,
-    closed_loop_arm_linear_part as closed_loop_arm_linear_part,
     closed_loop_vector_field as closed_loop_vector_field,
     desired as desired,
     measure as measure,
-    simulate as simulate,
+)
+from ._simulate import STATUS_NAMES as STATUS_NAMES, Solution as Solution, Status as Status, simulate as simulate
+from ._solver_choice import (
+    DEFAULT_SOLVER as DEFAULT_SOLVER,
+    SOLVERS as SOLVERS,
+    auto_solver as auto_solver,
+    closed_loop_arm_linear_part as closed_loop_arm_linear_part,
+    closed_loop_linear_part as closed_loop_linear_part,
 )
 from ._solver import (
     ETDRK4 as ETDRK4,

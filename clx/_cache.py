@@ -35,21 +35,31 @@ def enable_compilation_cache(
 ) -> pathlib.Path | None:
     """Point JAX's persistent compilation cache at ``path`` (see the module docstring) and cache
     every program, however quick to compile (JAX's defaults skip programs compiled in under a
-    second). Returns the directory, or ``None`` when disabled. Call it before the first compile;
-    calling it again with another directory switches the cache."""
+    second). Returns the directory, or ``None`` when disabled: then a cache this process turned on
+    before is turned off again (later compiles neither read nor write it). Call it before the first
+    compile; calling it again with another directory switches the cache."""
     directory = cache_dir(path)
     if directory is None:
+        if jax.config.jax_compilation_cache_dir is not None:
+            jax.config.update("jax_compilation_cache_dir", None)
+            _reset_cache_object()
         return None
     directory.mkdir(parents=True, exist_ok=True)
     jax.config.update("jax_compilation_cache_dir", str(directory))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", float(min_compile_time_s))
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", int(min_entry_size_bytes))
-    try:  # the cache object is created once per process; make a later directory change take effect
+    _reset_cache_object(unless_path=directory)
+    return directory
+
+
+def _reset_cache_object(unless_path: pathlib.Path | None = None) -> None:
+    """JAX creates its cache object once per process: drop it so that a changed directory (or none)
+    takes effect at the next compile."""
+    try:
         from jax._src import compilation_cache as _cc
 
         current = getattr(_cc, "_cache", None)
-        if current is not None and str(getattr(current, "_path", "")) != str(directory):
+        if current is not None and (unless_path is None or str(getattr(current, "_path", "")) != str(unless_path)):
             _cc.reset_cache()
     except Exception:  # pragma: no cover - private API moved: the config update still applies
         pass
-    return directory

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import pathlib
 import sys
@@ -17,7 +18,7 @@ from ._experiment.errors import ConfigError, FolderBusy
 from ._experiment.jax_setup import prepare_jax
 from ._experiment.loading import load_config
 from ._experiment.runner import WorkerFailed, resume as resume_folder, run_experiment
-from ._experiment.schema import StackConfig
+from ._experiment.sections import StackConfig
 from ._experiment.store import read_summary
 from ._metrics import run_metrics, theorem_constant
 from ._registry import CONTROLLERS, DEFAULT_TRAJECTORY, TRAJECTORIES, make_system
@@ -125,26 +126,45 @@ def print_summary(out: pathlib.Path) -> None:
     click.echo(f"results: {out}")
 
 
-def _run(config, out, overrides, progress, process_index, process_count, in_process=False, chunk_timeout=None):
+@contextlib.contextmanager
+def _exit_codes(out, bad_input: tuple, failed: tuple):
+    """The CLI's exit codes for a run: 2 bad input (``bad_input``), 1 chunks failed (``failed``), 130
+    interrupted (the finished chunks are saved; a rerun with ``--out`` resumes)."""
     try:
-        if config is None:  # resume
-            folder = resume_folder(out, progress=progress, isolate=not in_process, chunk_timeout=chunk_timeout)
-        else:
-            folder = run_experiment(config, out, overrides=overrides, progress=progress, process_index=process_index,
-                                    process_count=process_count, isolate=not in_process, chunk_timeout=chunk_timeout)
-    except (ConfigError, FolderBusy) as err:
+        yield
+    except bad_input as err:
         _fail(err)
-    except WorkerFailed as err:
+    except failed as err:
         click.echo(f"clx: {err}", err=True)
         sys.exit(1)
     except KeyboardInterrupt:
         click.echo(f"\ninterrupted: finished chunks are saved; rerun with --out {out or '<the folder above>'} "
                    "to resume", err=True)
         sys.exit(130)
+
+
+def _run(config, out, overrides, progress, process_index, process_count, in_process=False, chunk_timeout=None):
+    with _exit_codes(out, (ConfigError, FolderBusy), (WorkerFailed,)):
+        if config is None:  # resume
+            folder = resume_folder(out, progress=progress, isolate=not in_process, chunk_timeout=chunk_timeout)
+        else:
+            folder = run_experiment(config, out, overrides=overrides, progress=progress, process_index=process_index,
+                                    process_count=process_count, isolate=not in_process, chunk_timeout=chunk_timeout)
     if (folder / "manifest.json").exists() and (folder / "summary.parquet").exists():
         print_summary(folder)
     else:
         click.echo(f"this process's chunks are done; results will be merged into {folder} by the last process")
+
+
+def _run_on_cluster(config, out, overrides, progress, cluster) -> pathlib.Path:
+    """``clx run CONFIG --cluster SPEC``: ``clx.experiments.run_cluster`` with the CLI's exit codes."""
+    from ._cluster import ChunksFailed, ClusterSpecError, run_cluster
+
+    try:
+        with _exit_codes(out, (ConfigError, ClusterSpecError), (ChunksFailed,)):
+            return run_cluster(config, out, cluster=cluster, overrides=overrides, progress=progress)
+    except ImportError as err:  # Dask is imported when the cluster starts
+        _fail(f"--cluster needs Dask distributed: pip install 'clx[cluster]' ({err})")
 
 
 @main.command()
@@ -167,9 +187,7 @@ def run(config, out, overrides, progress, process_index, process_count, in_proce
     """Run the Monte Carlo experiment of CONFIG (resumes when --out holds a partial run)."""
     _prepare_jax()
     if cluster:
-        from ._cluster import run_cli
-
-        return print_summary(run_cli(config, out, overrides, progress, cluster))
+        return print_summary(_run_on_cluster(config, out, overrides, progress, cluster))
     _run(config, out, overrides, progress, process_index, process_count, in_process, chunk_timeout)
 
 

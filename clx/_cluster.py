@@ -41,15 +41,13 @@ import uuid
 
 # The runner, in one place: the only functions of the experiment engine this module uses.
 from ._cache import cache_dir, enable_compilation_cache
-from ._experiment.errors import ConfigError
 from ._experiment.jax_setup import configure_xla_cpu, enable_x64
 from ._experiment.loading import load_config
 from ._experiment.manifest import peak_rss_mb
 from ._experiment.measure import batch_function, compile_batch
 from ._experiment.merge import merge_results
-from ._experiment.runner import default_out, run_chunk
+from ._experiment.runner import default_out, run_chunk, verify_chunks
 from ._experiment.sampling import make_plan
-from ._experiment.runner import verify_chunks
 from ._experiment.store import (atomic_write_text, chunk_done, chunk_path, discard_chunk, done_chunks, pending_chunks,
                                 prepare_folder, verify_chunk)
 
@@ -386,25 +384,3 @@ def run_cluster(config_or_path, out=None, *, cluster, overrides=(), progress: bo
     say("clx: merging results...")
     merge_results(plan, session)
     return out
-
-
-def run_cli(config, out, overrides, progress, cluster) -> pathlib.Path:
-    """``clx run CONFIG --cluster SPEC``: ``run_cluster`` with the CLI's messages and exit codes
-    (2: bad input, 1: chunks failed, 130: interrupted)."""
-    import click
-
-    try:
-        return run_cluster(config, out, cluster=cluster, overrides=overrides, progress=progress)
-    except (ConfigError, ClusterSpecError) as err:
-        click.echo(str(err), err=True)
-        sys.exit(2)
-    except ImportError as err:
-        click.echo(f"--cluster needs Dask distributed: pip install 'clx[cluster]' ({err})", err=True)
-        sys.exit(2)
-    except ChunksFailed as err:
-        click.echo(f"clx: {err}", err=True)
-        sys.exit(1)
-    except KeyboardInterrupt:
-        click.echo(f"\ninterrupted: finished chunks are saved; rerun with --out {out or '<the folder above>'} "
-                   "to resume", err=True)
-        sys.exit(130)

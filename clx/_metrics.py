@@ -9,6 +9,7 @@ import jax
 import jax.numpy as jnp
 
 from . import _linalg as linalg
+from ._closed_loop import desired
 from ._controller import AbstractController
 from ._misc import spectral_norm
 from ._system import AbstractSystem, inertia_bounds
@@ -146,8 +147,6 @@ def error_norm_about(controller, system, trajectory, ts, states, theta_ref) -> F
     """``|y(t)|`` of the controller's theorem with ``theta_tilde`` replaced by ``theta_ref -
     theta_hat`` (e.g. ``theta_ref = theta*``), from the saved ODE states (``simulate(...,
     save_state=True)``, ``Solution.state``): the theorem's error vector about ``theta_ref``."""
-    from ._simulate import desired
-
     def one(t, s):
         des = desired(system, trajectory, t, False)
         return jnp.linalg.norm(controller.error_vector(s.ctrl, s.q, s.dq, des, theta_ref))

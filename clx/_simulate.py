@@ -12,15 +12,14 @@ import jax.numpy as jnp
 import jax.tree_util as jtu
 import numpy as np
 
-from ._controller import AbstractController, Desired, Filters, Measurement
-from ._misc import as_float_array, is_concrete
-from ._rk import unrolled
-from ._solver import ETDRK4, IMEXKenCarp, JacobianBlock, cl_operator
+from ._closed_loop import ClosedLoopState, closed_loop, closed_loop_vector_field, desired, initial_controller_state, measure
+from ._controller import AbstractController, Filters
+from ._solver_choice import resolve_solver
 from ._stepsize import GuardedController, diverged, rms_norm
 from ._stack import CLTerm, Schedule, Stack, StackMemory, lambda_min, schedule, segments, stack_regressors
 from ._system import AbstractSystem
 from ._trajectory import AbstractTrajectory
-from ._types import Array, Bool, Float, Int, JointVector, ParamVector, Regressor, Scalar
+from ._types import Array, Bool, Float, Int, Scalar
 
 
 class Status(enum.IntEnum):
@@ -32,64 +31,6 @@ class Status(enum.IntEnum):
 
 
 STATUS_NAMES = tuple(s.name.lower() for s in Status)
-
-
-class ClosedLoopState(eqx.Module):
-    """ODE state: plant ``q, dq``, filters ``tau_f, Y_df`` and the controller's own state."""
-
-    q: JointVector
-    dq: JointVector
-    tau_f: JointVector
-    Y_df: Regressor
-    ctrl: object
-
-
-def desired(system: AbstractSystem, trajectory: AbstractTrajectory, t, with_rate: bool) -> Desired:
-    """Desired signals at ``t``; ``d/dt Y_d`` by jvp through the trajectory and the regressor."""
-
-    def regressor_at(s):
-        qd, dqd, ddqd = trajectory.derivatives(s, 2)
-        return system.regressor(qd, dqd, ddqd), (qd, dqd, ddqd)
-
-    t = jnp.asarray(t, dtype=jnp.result_type(float))
-    if with_rate:
-        Yd, dYd, (qd, dqd, ddqd) = jax.jvp(regressor_at, (t,), (jnp.ones_like(t),), has_aux=True)
-    else:
-        (Yd, (qd, dqd, ddqd)), dYd = regressor_at(t), None
-    return Desired(qd=qd, dqd=dqd, ddqd=ddqd, Yd=Yd, dYd=dYd)
-
-
-def measure(controller: AbstractController, q, dq, t=None, perturbation=None) -> Measurement:
-    """The sensors: an output-feedback controller is never given the velocity."""
-    if perturbation is not None:  # sensor noise (clx._perturbation.Perturbation)
-        q, dq = perturbation.sensed(t, q, dq)
-    return Measurement(q=q, dq=dq if controller.uses_velocity else None)
-
-
-def initial_controller_state(system, controller, trajectory, q0, dq0, theta_hat0, perturbation=None):
-    """The law's state at ``t = 0`` from the first measurement and the desired signals."""
-    des0 = desired(system, trajectory, 0.0, controller.needs_regressor_rate)
-    return controller.init(measure(controller, q0, dq0, 0.0, perturbation), des0, theta_hat0)
-
-
-def closed_loop(t, s: ClosedLoopState, args, perturbation=None) -> tuple[ClosedLoopState, JointVector, Desired]:
-    """Time derivative of the closed-loop state, with the torque and desired signals at ``t``."""
-    system, controller, trajectory, cl = args
-    des = desired(system, trajectory, t, controller.needs_regressor_rate)
-    meas = measure(controller, s.q, s.dq, t, perturbation)
-    tau, d_ctrl = controller.control(t, s.ctrl, meas, des, Filters(s.tau_f, s.Y_df), cl)
-    if perturbation is None:
-        ddq = system.forward_dynamics(s.q, s.dq, tau)
-    else:  # disturbance, Coulomb friction, parameter drift
-        ddq = perturbation.forward_dynamics(t, system, s.q, s.dq, tau)
-    beta = controller.beta
-    ds = ClosedLoopState(q=s.dq, dq=ddq, tau_f=beta * (tau - s.tau_f), Y_df=beta * (des.Yd - s.Y_df), ctrl=d_ctrl)
-    return ds, tau, des
-
-
-def closed_loop_vector_field(t, s, args):
-    return closed_loop(t, s, args[:4], *args[4:])[0]  # args[4]: the optional perturbation
-
 
 class Solution(eqx.Module):
     """A closed-loop run, saved at ``ts`` (the last is ``t1``). After a failure (``status != 0``)
@@ -126,85 +67,6 @@ def _status_of(result) -> Int[Array, ""]:
         Status.OK,
         jnp.where(result == diffrax.RESULTS.max_steps_reached, Status.MAX_STEPS, Status.DIVERGED),
     ).astype(jnp.int32)
-
-
-def closed_loop_linear_part(t, s: ClosedLoopState, args) -> ClosedLoopState:
-    """The CL term's linear block ``L`` of the closed loop at a segment's start, for ``ETDRK4`` and
-    ``IMEXKenCarp``: a ``ModalOperator`` at the controller-state leaf named by
-    ``controller.cl_gain`` (``None`` elsewhere, and everywhere for a law that does not expose it)."""
-    _, controller, _, cl = args[:4]
-    gains = controller.cl_gain(s.ctrl)
-    if gains is None:
-        ctrl = jtu.tree_map(lambda _: None, s.ctrl)
-    else:
-        ctrl = jtu.tree_map(lambda G: cl_operator(controller.k_theta, G, cl.A), gains)
-    return ClosedLoopState(q=None, dq=None, tau_f=None, Y_df=None, ctrl=ctrl)
-
-
-def closed_loop_arm_linear_part(t, s: ClosedLoopState, args) -> ClosedLoopState:
-    """``closed_loop_linear_part`` plus the arm's state ``(q, dq)`` and the torque filter ``tau_f``
-    as one ``JacobianBlock``, for ``IMEXKenCarp``: the feedback mode ``-M(q)^-1 (K_r + v_r + ...)``
-    is taken implicitly with its forcing (the ``"kencarp5_arm"`` solver, the choice for large
-    damping gains such as ``k_n1``, ``k_n2`` inside (kn01)/(kn02)). Each member is needed there:
-    with ``dq`` alone, ``q`` is a stiff forcing of ``dq`` through ``v_r alpha e`` (2 of 8 runs of
-    that config stalled at max_steps); with ``(q, dq)``, ``tau_f`` follows ``v_r r`` (3 of 64)."""
-    ops = closed_loop_linear_part(t, s, args)
-    for where in (lambda c: c.q, lambda c: c.dq, lambda c: c.tau_f):
-        ops = eqx.tree_at(where, ops, JacobianBlock(), is_leaf=lambda x: x is None)
-    return ops
-
-
-SOLVERS = ("auto", "etdrk4", "kencarp5", "kencarp5_arm", "kencarp4", "tsit5")
-
-
-DEFAULT_SOLVER = "auto"  # why: benchmarks/notes.md, "The solver (issue 9)" sections
-
-
-def auto_solver(controller: AbstractController, ctrl_state) -> str:
-    """The ``"auto"`` choice: ``"kencarp5"`` for a law that exposes its CL block through
-    ``cl_gain`` (at the default gains 1.07-1.46x faster than Tsit5 on 20-s runs, 0.89x on 8-s
-    ones; stiffness-insensitive in ``k_theta`` and ``Gamma``: benchmarks/notes.md, third round),
-    ``"tsit5"`` for one that does not or whose ``k_theta`` is
-    concretely zero (there KenCarp5 would run its 8-stage explicit part alone, where Tsit5 needs 6
-    evaluations a step). ``ctrl_state``: the law's initial state, or its shapes
-    (``jax.ShapeDtypeStruct``s): only the structure of ``cl_gain(ctrl_state)`` is read. A traced
-    ``k_theta`` (a sampled gain under ``vmap``) counts as non-zero."""
-    k_theta = getattr(controller, "k_theta", None)
-    no_cl = k_theta is not None and is_concrete(k_theta) and not np.any(np.asarray(k_theta))
-    exposes_cl = bool(jtu.tree_leaves(jax.eval_shape(controller.cl_gain, ctrl_state)))
-    return "kencarp5" if exposes_cl and not no_cl else "tsit5"
-
-
-def resolve_solver(solver, controller: AbstractController | None = None, init_state=None) -> diffrax.AbstractSolver:
-    """``None``: ``DEFAULT_SOLVER``. ``"auto"``: ``auto_solver(controller, ...)`` on the shapes of
-    ``init_state()`` (a function giving the law's initial state, traced abstractly).
-    ``"kencarp5"``: ``IMEXKenCarp`` with the closed loop's CL operator implicit (the choice for
-    stiff CL gains); ``"kencarp5_arm"``: the arm's ``(q, dq, tau_f)`` block implicit too (the
-    choice for large damping gains); ``"kencarp4"``, ``"etdrk4"``: the other structured solvers;
-    ``"tsit5"``: explicit Tsit5. A diffrax solver is used as given (explicit RK tableaus with
-    unrolled stages); an unbound ``IMEXKenCarp`` or ``ETDRK4`` gets the closed loop's operator."""
-    if solver is None or isinstance(solver, str):
-        name = DEFAULT_SOLVER if solver is None else solver.lower()
-        if name not in SOLVERS:
-            raise ValueError(f"solver must be one of {SOLVERS} or a diffrax solver, got {solver!r}")
-        if name == "auto":
-            if controller is None:
-                raise ValueError('solver "auto" needs the controller and its initial state')
-            name = auto_solver(controller, jax.eval_shape(init_state))
-        if name == "etdrk4":
-            solver = ETDRK4()
-        elif name == "kencarp5_arm":
-            return IMEXKenCarp(linear_part=closed_loop_arm_linear_part, variant=5)
-        elif name.startswith("kencarp"):
-            solver = IMEXKenCarp(variant=int(name[-1]))
-        else:
-            solver = diffrax.Tsit5()
-    if isinstance(solver, ETDRK4) and solver.linear_part is None:
-        return ETDRK4(linear_part=closed_loop_linear_part)
-    if isinstance(solver, IMEXKenCarp) and solver.linear_part is None:
-        return IMEXKenCarp(linear_part=closed_loop_linear_part, variant=solver.variant)
-    return unrolled(solver)
-
 
 def simulate(
     system: AbstractSystem,
@@ -271,6 +133,7 @@ def simulate(
     for name, value in (("rtol", rtol), ("atol", atol), ("divergence_bound", divergence_bound)):
         if not float(value) > 0:
             raise ValueError(f"{name} must be positive, got {value}")
+    sched = schedule(stack, t1)
     with _errors_as_nan():
         return _simulate(
             system,
@@ -281,7 +144,8 @@ def simulate(
             dq0,
             theta_hat0,
             ts,
-            schedule(stack, t1),
+            sched,
+            segments(sched, stack, t1, ts),
             t1,
             solver,
             float(rtol),
@@ -324,7 +188,7 @@ def _where(pred, a, b):
 
 @eqx.filter_jit
 def _simulate(
-    system, controller, trajectory, stack, q0, dq0, theta_hat0, ts, sched: Schedule, t1, solver, rtol, atol,
+    system, controller, trajectory, stack, q0, dq0, theta_hat0, ts, sched: Schedule, segment_table, t1, solver, rtol, atol,
     max_steps, divergence_bound, dt0, save_state, perturbation=None,
 ):
     n, p = system.n, system.p
@@ -351,14 +215,17 @@ def _simulate(
             out["state"] = s
         return out
 
-    term = diffrax.ODETerm(closed_loop_vector_field)
+    # One trace of the vector field for all of a step's stages and every segment (a jit inside the
+    # solve, inlined by XLA): tracing and batching the program take half the time (12.6-14.0 s ->
+    # 5.1-6.8 s for the default config's experiment program, compile time unchanged).
+    term = diffrax.ODETerm(eqx.filter_jit(closed_loop_vector_field))
     step_controller = GuardedController(
         pid=diffrax.PIDController(rtol=rtol, atol=atol, norm=rms_norm), bound=divergence_bound
     )
 
-    # Segments between the recording instants and the save times, in time order. Each segment is
-    # one diffeqsolve; at its end the state is saved and/or U_i recorded.
-    xs, save_segment = segments(sched, stack, t1, ts)
+    # Segments between the recording instants and the save times, in time order (``segments``, built
+    # before the jit). Each segment is one diffeqsolve; at its end the state is saved and/or U_i recorded.
+    xs, save_segment = segment_table
 
     def segment(carry, x):
         state, memory, status, t_end, steps, dt = carry

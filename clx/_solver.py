@@ -118,8 +118,9 @@ def _factorial(m: int) -> int:
     return out
 
 
-def _is_op_leaf(x) -> bool:
-    return x is None or isinstance(x, ModalOperator)
+def _is_operator_leaf(x) -> bool:
+    """A leaf of a linear-part tree: ``None`` (explicit), a ``ModalOperator`` or a ``JacobianBlock``."""
+    return x is None or isinstance(x, (ModalOperator, JacobianBlock))
 
 
 def _coefficients(z):
@@ -154,7 +155,7 @@ class ETDRK4(diffrax.AbstractAdaptiveSolver):
         if self.linear_part is None:
             return jtu.tree_map(lambda _: None, y0)
         ops = self.linear_part(t0, y0, args)
-        if any(isinstance(op, JacobianBlock) for op in jtu.tree_leaves(ops, is_leaf=_is_step_leaf)):
+        if any(isinstance(op, JacobianBlock) for op in jtu.tree_leaves(ops, is_leaf=_is_operator_leaf)):
             raise ValueError("ETDRK4 takes ModalOperator leaves only; a JacobianBlock needs IMEXKenCarp")
         return ops
 
@@ -172,7 +173,7 @@ class ETDRK4(diffrax.AbstractAdaptiveSolver):
             return terms.vf(t, y, args)
 
         def leafwise(fn, *trees):
-            return jtu.tree_map(fn, ops, *trees, is_leaf=_is_op_leaf)
+            return jtu.tree_map(fn, ops, *trees, is_leaf=_is_operator_leaf)
 
         weights = leafwise(lambda op, _: _coefficients(jnp.zeros_like(h) if op is None else h * op.mu), y0)
 
@@ -182,7 +183,7 @@ class ETDRK4(diffrax.AbstractAdaptiveSolver):
             def one(op, w, xi):
                 return w[name] * xi if op is None else op.apply(w[name], xi)
 
-            return jtu.tree_map(one, ops, weights, x, is_leaf=_is_op_leaf)
+            return jtu.tree_map(one, ops, weights, x, is_leaf=_is_operator_leaf)
 
         def nonlinear(f, y):
             return leafwise(lambda op, fi, yi: fi if op is None else fi - op.apply(op.mu, yi), f, y)
@@ -225,10 +226,6 @@ class JacobianBlock(eqx.Module):
     step, like a W-method's ``W``. The closed loop marks the arm's ``q``, ``dq`` and the torque
     filter ``tau_f``: the feedback mode ``-M(q)^-1 (K_r + v_r + ...)`` is the stiffness left once
     the CL block is implicit."""
-
-
-def _is_step_leaf(x) -> bool:
-    return x is None or isinstance(x, (ModalOperator, JacobianBlock))
 
 
 class IMEXKenCarp(diffrax.AbstractAdaptiveSolver):
@@ -277,7 +274,7 @@ class IMEXKenCarp(diffrax.AbstractAdaptiveSolver):
         gamma = float(implicit.a_diagonal[1])
         assert all(float(g) == gamma for g in implicit.a_diagonal[1:])  # ESDIRK: one W per step
         h = t1 - t0
-        ops, treedef = jtu.tree_flatten(solver_state, is_leaf=_is_step_leaf)
+        ops, treedef = jtu.tree_flatten(solver_state, is_leaf=_is_operator_leaf)
         y_leaves = treedef.flatten_up_to(y0)
         block = [i for i, op in enumerate(ops) if isinstance(op, JacobianBlock)]
         sizes = [y_leaves[i].size for i in block]

@@ -116,7 +116,9 @@ class Schedule:
 
     def boundaries(self, stack: Stack, t1: float) -> Float[Array, " K1"]:
         times = stack.window_times(self.num_windows).reshape(-1)[np.array(self.index, dtype=np.int32)]
-        return jnp.concatenate([jnp.zeros((1,), times.dtype), times, jnp.full((1,), t1, times.dtype)])
+        xp = np if is_concrete(times) else jnp
+        times = xp.asarray(times)
+        return xp.concatenate([xp.zeros((1,), times.dtype), times, xp.full((1,), t1, times.dtype)])
 
 
 def schedule(stack: Stack, t1: float) -> Schedule:
@@ -146,16 +148,20 @@ def segments(sched: Schedule, stack: Stack, t1: float, ts: Float[Array, " T"]):
     that ends at ``ts[k]``.
     """
     dtype = ts.dtype
-    rec_times = sched.boundaries(stack, t1)[1:-1].astype(dtype)
+    rec_times = sched.boundaries(stack, t1)[1:-1]
+    # Concrete instants and save times are ordered on the host: in a program whose inputs are
+    # constants XLA folds the sort at compile time (~1 s for 122 boundaries, with a warning on stderr).
+    xp = np if is_concrete(rec_times) and is_concrete(ts) else jnp
+    rec_times, ts = xp.asarray(rec_times).astype(dtype), xp.asarray(ts)
     R, T = rec_times.shape[0], ts.shape[0]
-    times = jnp.concatenate([rec_times, ts, jnp.full((1,), t1, dtype)])
-    order = jnp.argsort(times, stable=True)
-    position = jnp.argsort(order)  # where each boundary landed in time order
-    kind = jnp.concatenate([jnp.zeros(R, jnp.int32), jnp.ones(T, jnp.int32), jnp.full((1,), 2, jnp.int32)])
-    window = jnp.concatenate([jnp.asarray(sched.window[:-1]), jnp.zeros(T + 1, jnp.int32)])
-    slot = jnp.concatenate([jnp.asarray(sched.slot[:-1]), jnp.zeros(T + 1, jnp.int32)])
+    times = xp.concatenate([rec_times, ts, xp.full((1,), t1, dtype)])
+    order = np.argsort(times, kind="stable") if xp is np else jnp.argsort(times, stable=True)
+    position = xp.argsort(order)  # where each boundary landed in time order (order is a permutation)
+    kind = xp.concatenate([xp.zeros(R, np.int32), xp.ones(T, np.int32), xp.full((1,), 2, np.int32)])
+    window = xp.concatenate([xp.asarray(sched.window[:-1]), xp.zeros(T + 1, np.int32)])
+    slot = xp.concatenate([xp.asarray(sched.slot[:-1]), xp.zeros(T + 1, np.int32)])
     tb = times[order]
-    ta = jnp.concatenate([jnp.zeros((1,), dtype), tb[:-1]])
+    ta = xp.concatenate([xp.zeros((1,), dtype), tb[:-1]])
     return (ta, tb, kind[order], window[order], slot[order]), position[R : R + T]
 
 

@@ -18,7 +18,7 @@ import jax.numpy as jnp
 import jax.tree_util as jtu
 
 from ._controller import AbstractController, Desired, Filters, Measurement
-from ._simulate import desired
+from ._closed_loop import desired
 from ._stack import CLTerm
 from ._system import AbstractSystem
 from ._trajectory import AbstractTrajectory

@@ -13,3 +13,19 @@ os.environ.setdefault("CLX_CACHE_DIR", "off")
 import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
+
+import pytest  # noqa: E402
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _release_compiled_programs():
+    """Each test module starts without the programs the modules before it compiled. jaxlib 0.10.2's
+    XLA:CPU segfaults inside a compile once one process holds many compiled programs (here: the
+    default suite in a single worker, at its 422nd test; CI: the slow suite in one process, at its
+    33rd test; upstream: jax-ml/jax#27201, patrick-kidger/equinox#972). The programs a module
+    compiles stay cached for its own tests."""
+    yield
+    from clx._experiment import measure
+
+    measure._COMPILED.clear()  # the experiments' compiled batch functions (kept for resumes)
+    jax.clear_caches()

@@ -10,7 +10,7 @@ import pytest
 
 import clx
 from clx._registry import CONTROLLERS
-from clx._simulate import measure
+from clx._closed_loop import measure
 from helpers import default_setup, integrate_augmented, random_states
 
 SYSTEM, TRAJ, STACK = default_setup()

@@ -73,3 +73,28 @@ def test_demo_prints_the_three_controllers():
     assert r.exit_code == 0, r.output
     for name in ("fsfb", "ofb_gradient", "ofb_composite", "|e(t1)|", "|theta_tilde(t1)|"):
         assert name in r.output
+
+
+@pytest.mark.parametrize("cluster", [False, True])
+@pytest.mark.parametrize("raised, code, says", [("interrupt", 130, "finished chunks are saved"),
+                                                ("failed", 1, "chunk 3 failed")])
+def test_run_exit_codes_for_an_interrupt_and_failed_chunks(config_file, tmp_path, monkeypatch, cluster, raised, code,
+                                                           says):
+    """The same codes with and without --cluster: 130 interrupted (a rerun resumes), 1 chunks failed."""
+    import clx._cli as cli
+    import clx._cluster as cl
+    from clx._experiment.runner import WorkerFailed
+
+    failure = cl.ChunksFailed(tmp_path, {3: "chunk 3 failed"}) if cluster else WorkerFailed("chunk 3 failed")
+
+    def fake_run(*args, **kwargs):
+        raise KeyboardInterrupt if raised == "interrupt" else failure
+
+    monkeypatch.setattr(cl, "run_cluster", fake_run)
+    monkeypatch.setattr(cli, "run_experiment", fake_run)
+    out = tmp_path / "runs" / "x"
+    r = CliRunner().invoke(main, ["run", str(config_file), "--out", str(out), "--no-progress"]
+                           + (["--cluster", "local:2"] if cluster else []))
+    assert r.exit_code == code and says in r.output and "Traceback" not in r.output, r.output
+    if raised == "interrupt":
+        assert f"--out {out}" in r.output

@@ -86,6 +86,7 @@ def cache(tmp_path_factory):
         directory = tmp_path_factory.mktemp("jax-cache")
         mp.setenv("CLX_CACHE_DIR", str(directory))
         yield directory
+    mc.enable_compilation_cache()  # CLX_CACHE_DIR is back to conftest's "off": later tests write no cache
 
 
 @pytest.fixture(scope="module")
@@ -103,6 +104,7 @@ def address(reference):
         yield client.scheduler.address
 
 
+@pytest.mark.slow  # a Dask cluster of 2 processes (~80 s with its reference run): the default run stays under 10 minutes
 def test_two_workers_give_the_single_process_table(reference, address, tmp_path):
     out = cl.run_cluster(config(), tmp_path / "two", cluster=address, progress=False)
     assert_same_table(table(out), table(reference))
@@ -117,6 +119,7 @@ def test_two_workers_give_the_single_process_table(reference, address, tmp_path)
     assert manifest["n_samples_total"] == 8 and manifest["chunks_computed"] == 4
 
 
+@pytest.mark.slow  # a Dask cluster of 2 processes (~80 s with its reference run): the default run stays under 10 minutes
 def test_a_worker_killed_mid_chunk_is_replaced_and_the_table_is_complete(reference, address, tmp_path):
     """The worker of chunk 1 computes it, but is killed (SIGKILL) after its first file is in
     place and before its second: the scheduler reschedules the chunk, which is computed again."""
@@ -141,6 +144,7 @@ def test_a_worker_killed_mid_chunk_is_replaced_and_the_table_is_complete(referen
     assert not list((out / "chunks").glob(".*tmp*"))  # the killed write's leftover was cleaned
 
 
+@pytest.mark.slow  # a Dask cluster of 2 processes (~80 s with its reference run): the default run stays under 10 minutes
 def test_an_interrupted_client_resumes_from_the_finished_chunks(reference, address, tmp_path, monkeypatch):
     out = tmp_path / "resume"
     from tqdm.auto import tqdm
@@ -167,6 +171,7 @@ def test_an_interrupted_client_resumes_from_the_finished_chunks(reference, addre
     assert_same_table(table(out), table(reference))
 
 
+@pytest.mark.slow  # a Dask cluster of 2 processes (~80 s with its reference run): the default run stays under 10 minutes
 def test_a_chunk_that_always_fails_is_reported_and_the_others_complete(reference, address, tmp_path):
     attempts = tmp_path / "attempts"
     attempts.mkdir()

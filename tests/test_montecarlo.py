@@ -156,6 +156,7 @@ def test_histogram_quantiles_on_known_data():
     assert np.isnan(histogram_quantiles(np.zeros(240), -14, 6)).all()
 
 
+@pytest.mark.slow  # another batch size is another program (~20 s): the default run stays under 10 minutes
 def test_chunk_size_does_not_change_the_table(reference, tmp_path):
     out = run(config(chunk_size=8), tmp_path / "c8")  # 2 chunks, the last one padded
     assert len(list((out / "chunks").glob("chunk-*.parquet"))) == 2

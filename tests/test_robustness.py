@@ -2,6 +2,7 @@
 verdict rules on synthetic tables, and the report's Robustness / What-does-hold sections."""
 
 import json
+import re
 
 import numpy as np
 import pandas as pd
@@ -44,6 +45,7 @@ def noise2(tmp_path_factory):
     return run(tmp_path_factory.mktemp("robust") / "noise2", "n_samples=2", "chunk_size=2", NOISE)
 
 
+@pytest.mark.slow  # three experiment programs (~75 s); the default run keeps test_perturbation's zero-level identity
 def test_all_zero_levels_give_exactly_the_exact_table(runs):
     exact, zero = summary(runs["exact"]), summary(runs["zero"])
     levels = [c for c in zero.columns if c in LEVELS]
@@ -60,13 +62,15 @@ def test_all_zero_levels_give_exactly_the_exact_table(runs):
 def test_noise_table_independent_of_the_chunk_size(runs, noise2):
     a, b = summary(runs["noise4"]), summary(noise2)
     assert list(a.columns) == list(b.columns) and list(a["status"]) == list(b["status"])
-    inputs = [c for c in a.columns if c.startswith(("q0_", "theta_", "m1", "m2", "sample")) or c in LEVELS]
+    sampled = re.compile(r"(q0_|dq0_|theta_|theta_hat0_)\d+$|m1$|m2$|sample$|grid_point$")
+    inputs = [c for c in a.columns if sampled.match(c) or c in LEVELS]
     pd.testing.assert_frame_equal(a[inputs], b[inputs], check_exact=True)
     floats = [c for c in a.columns if a[c].dtype.kind == "f" and c not in inputs]
     # another batch size is another XLA program: equal to rounding (as tests/test_montecarlo.py)
     np.testing.assert_allclose(a[floats].to_numpy(), b[floats].to_numpy(), rtol=1e-7, atol=1e-12)
 
 
+@pytest.mark.slow  # three experiment programs (~75 s); the default run keeps test_perturbation's zero-level identity
 def test_zero_noise_is_the_exact_loop_and_noise_reaches_it(runs):
     a = summary(runs["noise4"])
     assert a["noise_rms"].tolist() == [0.0, 0.0, 0.003, 0.003]

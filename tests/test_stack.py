@@ -158,6 +158,11 @@ def test_schedule_properties(case):
     pairs = list(zip(window[rec].tolist(), slot[rec].tolist()))
     assert len(pairs) == len(set(pairs)) and set(pairs) == set(expected)
     np.testing.assert_array_equal(tb[rec], [expected[p] for p in pairs])
+    # the host route (concrete instants, as simulate builds the table before its jit) is the same table
+    host = segments(sched, stack, t1, np.asarray(ts))
+    for a, b in zip(jax.tree_util.tree_leaves(host), jax.tree_util.tree_leaves(((ta, tb, kind, window, slot), save_segment))):
+        assert isinstance(a, np.ndarray)
+        np.testing.assert_array_equal(a, b)
     assert np.all(tb[rec] < t1)
     # consecutive recordings are distinct instants: those segments have positive length
     both = rec[1:] & rec[:-1]

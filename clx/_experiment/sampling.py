@@ -28,7 +28,8 @@ import numpy as np
 from .._system import inertia_bounds
 from .sampled import Sampled, can_be_nonzero
 from .jax_setup import enable_x64
-from .schema import ExperimentConfig, perturbation_entries
+from .schema import ExperimentConfig
+from .sections import perturbation_entries
 from .user_sections import entry_shape
 
 PERTURBATION_KEY = "perturbation"  # the input name whose key draws a sample's perturbation waveforms
