@@ -57,6 +57,7 @@ def test_inertia_bounds_batched_equals_single():
         assert m1s[i] == pytest.approx(m1, rel=1e-12) and m2s[i] == pytest.approx(m2, rel=1e-12)
 
 
+@pytest.mark.slow  # one more program (~20 s) for a composition smoke check: the default run stays under 10 minutes
 def test_metrics_vmap_over_a_batch():
     system, traj, stack = default_setup()
     ctrl = clx.controllers.FSFB()
