@@ -6,9 +6,10 @@ from typing import ClassVar
 import equinox as eqx
 import jax.numpy as jnp
 
-from ._lagrangian import AbstractLagrangianSystem, construction_check
+from ._lagrangian import AbstractLagrangianSystem
 from ._misc import as_float_array, cos, sin
 from ._system import AbstractSystem
+from ._system_check import construction_check
 from ._types import ParamVector
 
 

@@ -6,9 +6,7 @@ from ._arms import (
     TwoLinkVertical as TwoLinkVertical,
     three_link_lumped as three_link_lumped,
 )
-from ._lagrangian import (
-    AbstractLagrangianSystem as AbstractLagrangianSystem,
-    LagrangianSystem as LagrangianSystem,
-    check as check,
-)
+from ._lagrangian import AbstractLagrangianSystem as AbstractLagrangianSystem
+from ._lagrangian_system import LagrangianSystem as LagrangianSystem
 from ._system import AbstractSystem as AbstractSystem, inertia_bounds as inertia_bounds
+from ._system_check import check as check

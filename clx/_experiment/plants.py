@@ -16,7 +16,8 @@ import itertools
 
 import numpy as np
 
-from .._lagrangian import LagrangianSystem, check
+from .._lagrangian_system import LagrangianSystem
+from .._system_check import check
 from .._system import inertia_bounds
 from .sampled import Sampled
 
