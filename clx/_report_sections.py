@@ -31,7 +31,6 @@ from ._report_text import (
     conditions_text,
     fmt,
     md_table,
-    pct,
     pct_ci,
     pct_interval,
     quantile_cell,
