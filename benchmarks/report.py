@@ -95,6 +95,51 @@ def report_solvers(res: dict, sc: float) -> list[str]:
     return L
 
 
+STEPS_TARGET = 1600  # issue 9: median steps per run at default gains (the plant's count without CL)
+STIFF_RATIO_TARGET = 2.0  # issue 9: a stiff case's steps over the default run's
+PEER_RATIO_TARGET = 20.0  # issue 9: throughput over the numba + LSODA peer on all cores
+MILLION_TIME_TARGET_S = 600.0  # issue 9: 10^6 default-config runs through clx run
+
+
+def solver_target_rows(res: dict, best4096: dict | None) -> list[str]:
+    """Issue 9's step, stiffness and peer targets, each with its ratio."""
+    L = []
+    sv = res.get("solvers")
+    if sv:
+        rows = {(r["solver"], r["case"]): r for r in sv["rows"]}
+        ref = rows.get(("tsit5", "default"))
+        if ref:
+            matched = [r for r in sv["rows"] if r["case"] == "default" and r["max_abs_error"] <= ref["max_abs_error"]]
+            best = min(matched, key=lambda r: r["steps_median"])
+            fewest = min((r for r in sv["rows"] if r["case"] == "default"), key=lambda r: r["steps_median"])
+            L.append(f"| median steps <= {STEPS_TARGET} at default gains, final error no worse than Tsit5's at rtol 1e-6 "
+                     f"({ref['max_abs_error']:.2g}) | {best['solver']}: {best['steps_median']:,.0f} "
+                     f"({best['steps_median'] / STEPS_TARGET:.2f}x the target; fewest at any error: {fewest['solver']} "
+                     f"{fewest['steps_median']:,.0f} at {fewest['max_abs_error']:.2g}) | "
+                     f"{'yes' if best['steps_median'] <= STEPS_TARGET else 'no'} |")
+        d = rows.get(("kencarp5", "default"))
+        if d:
+            cells, worst = [], 0.0
+            for case in STIFF_CASES:
+                if case == "default":
+                    continue
+                r = rows.get(("kencarp5", case)) or next((rows[k] for k in rows if k[1] == case), None)
+                if r is None:
+                    continue
+                g = r["steps_median"] / d["steps_median"]
+                worst = max(worst, g)
+                cells.append(f"{case} {g:.2f}x" + ("" if r["solver"] == "kencarp5" else f" ({r['solver']})"))
+            L.append(f"| stiff cases <= {STIFF_RATIO_TARGET:g}x the default run's steps (over kencarp5's default-gain "
+                     f"steps) | {'; '.join(cells)} | {'yes' if worst <= STIFF_RATIO_TARGET else 'no'} |")
+    peer = (res.get("peers") or {}).get("LSODA")
+    if isinstance(peer, dict) and best4096:
+        g = best4096["runs_per_s"] / peer["runs_per_s"]
+        L.append(f"| >= {PEER_RATIO_TARGET:g}x the numba + LSODA peer on all cores (N = 4096) | {g:.1f}x "
+                 f"({best4096['runs_per_s']:.1f} against {peer['runs_per_s']:.1f} runs/s) | "
+                 f"{'yes' if g >= PEER_RATIO_TARGET else 'no'} |")
+    return L
+
+
 def report(res: dict) -> str:
     m = res["machine"]
     sc = res["scipy"]["runs_per_s"]
@@ -159,6 +204,7 @@ def report(res: dict) -> str:
         ratio = best4096["runs_per_s"] / sc
         L.append(f"| >= 1000x scipy loop at N = 4096 (warm) | {ratio:,.0f}x ({best4096['devices']} device(s)); "
                  f"1 device: {vm[('FSFB', 4096)]['runs_per_s'] / sc:,.0f}x | {'yes' if ratio >= 1000 else 'no'} |")
+    L.extend(solver_target_rows(res, best4096))
     for label, rows in (("1 device", vm), ("sharded", {("FSFB", k): v for k, v in sh.items()})):
         a, b = rows.get(("FSFB", 4096)), rows.get(("FSFB", 16384))
         if a and b:
@@ -185,8 +231,13 @@ def report(res: dict) -> str:
                      f"{r['chunk_size']}, {r.get('devices_used', 1)} devices): {r['wall_s'] / 60:.1f} min, "
                      f"{r['runs_per_s']:.0f} runs/s, peak RSS {r['peak_rss_mib']:.0f} MiB{ext} | "
                      f"{'memory: yes' if r['peak_rss_mib'] < 4096 else 'no'}"
-                     f"{'' if r['n'] >= 1_000_000 else '; 10^6 itself not run'}"
-                     f"{'; time: yes' if r['n'] >= 1_000_000 and r['wall_s'] < 600 else ''} |")
+                     f"{'' if r['n'] >= 1_000_000 else '; 10^6 itself not run'} |")
+            if r["n"] >= 1_000_000:
+                wall = r["n"] / r.get("runs_per_s_alone", r["runs_per_s"])
+                L.append(f"| 10^6 runs through `clx run` in under {MILLION_TIME_TARGET_S / 60:.0f} min | "
+                         f"{wall / 60:.0f} min at {r['n'] / wall:.0f} runs/s"
+                         f"{' (the machine otherwise idle)' if 'runs_per_s_alone' in r else ''}: "
+                         f"{wall / MILLION_TIME_TARGET_S:.1f}x the target | {'yes' if wall < MILLION_TIME_TARGET_S else 'no'} |")
     L.append("")
     if "million" in res:
         m = res["million"]
@@ -199,6 +250,9 @@ def report(res: dict) -> str:
         for r in m.get("runs", []):
             L.append(f"| {r['n']:,} | {r['n_chunks']} x {r['chunk_size']} | {r.get('devices_used', 1)} | "
                      f"{r['wall_s'] / 60:.1f} min | {r['runs_per_s']:.0f} | {r['peak_rss_mib']:.0f} | {r['date']} |")
+        for r in m.get("runs", []):
+            if r.get("note"):
+                L.append(f"\n{r['n']:,} runs (`{r.get('command', 'python -m benchmarks.bench million')}`): {r['note']}.")
         mem = m.get("memory_per_chunk")
         if mem:
             pk = mem["chunk_peaks_mib"]
