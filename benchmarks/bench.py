@@ -68,6 +68,8 @@ from benchmarks.report import plot, report  # noqa: E402
 def full(args) -> dict:
     import jax
 
+    import clx
+
     out_dir = pathlib.Path(args.out)
     out_dir.mkdir(parents=True, exist_ok=True)
     info = machine_info()
@@ -81,7 +83,7 @@ def full(args) -> dict:
     res: dict = dict(machine=info, config=dict(controller="FSFB (default gains)", t1=T1, rtol=RTOL, atol=ATOL,
                                                 stack="linspace(0.5, 5.0, 20)", q0="U(-0.5, 0.5)",
                                                 theta="nominal * (1 + U(-0.2, 0.2))", theta_hat0=0.0),
-                     command=" ".join(["python -m benchmarks.bench"] + sys.argv[1:]))
+                     command=" ".join(["python -m benchmarks.bench"] + sys.argv[1:]), default_solver=clx.DEFAULT_SOLVER)
     t_all = time.perf_counter()
 
     say(f"scipy solve_ivp loop: {args.scipy_runs} runs")

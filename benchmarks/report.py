@@ -159,6 +159,11 @@ def report(res: dict) -> str:
              f"atol {cfg['atol']:g}; q0 ~ {cfg['q0']} rad, theta ~ {cfg['theta']}, theta_hat0 = 0; float64.")
     L.append(f"- Whole benchmark: {res['total_wall_s'] / 60:.1f} min.\n")
     L.append("## Side by side (FSFB, warm; ratio = throughput / scipy loop's, measured in this run)\n")
+    if "default_solver" in res:
+        name = res["default_solver"]
+        why = (" (`clx.auto_solver`: KenCarp5 for a law that exposes its CL block, as all three laws here do)"
+               if name == "auto" else "")
+        L.append(f"The clx rows use clx's default solver, `\"{name}\"`{why}.\n")
     L.append("| method | N | runs/s | ms per run | x scipy | steps/run | compile (s) |")
     L.append("|---|---:|---:|---:|---:|---:|---:|")
     L.append(f"| scipy `solve_ivp` loop (RK45), {res['scipy']['n_runs']} runs, extrapolated | 1 | {_fmt(sc, 3)} | "
