@@ -7,6 +7,13 @@ import pathlib
 from benchmarks.config import CONTROLLERS, HERE, T1
 from benchmarks.measure import STIFF_CASES
 
+# the targets the report checks (issue 9 and earlier); each row of the targets table reads its threshold here
+SCIPY_RATIO_TARGET = 1000.0  # throughput over the plain scipy RK45 loop at N = 4096
+STEPS_TARGET = 1600  # median steps per run at default gains (the plant's count without CL)
+STIFF_RATIO_TARGET = 2.0  # a stiff case's steps over the default run's
+PEER_RATIO_TARGET = 20.0  # throughput over the numba + LSODA peer on all cores
+MILLION_TIME_TARGET_S = 600.0  # 10^6 default-config runs through clx run
+
 def plot(res: dict, path: pathlib.Path) -> None:
     import matplotlib
 
@@ -93,12 +100,6 @@ def report_solvers(res: dict, sc: float) -> list[str]:
             L.append(f"\nnumbalsoda: {peers['numbalsoda']}. Best clx row of this run: {_fmt(clx_best)} runs/s, "
                      f"{clx_best / best:.1f}x the best peer.\n")
     return L
-
-
-STEPS_TARGET = 1600  # issue 9: median steps per run at default gains (the plant's count without CL)
-STIFF_RATIO_TARGET = 2.0  # issue 9: a stiff case's steps over the default run's
-PEER_RATIO_TARGET = 20.0  # issue 9: throughput over the numba + LSODA peer on all cores
-MILLION_TIME_TARGET_S = 600.0  # issue 9: 10^6 default-config runs through clx run
 
 
 def solver_target_rows(res: dict, best4096: dict | None) -> list[str]:
@@ -207,8 +208,8 @@ def report(res: dict) -> str:
     best4096 = max([r for r in [vm.get(("FSFB", 4096)), sh.get(4096)] if r], key=lambda r: r["runs_per_s"], default=None)
     if best4096:
         ratio = best4096["runs_per_s"] / sc
-        L.append(f"| >= 1000x scipy loop at N = 4096 (warm) | {ratio:,.0f}x ({best4096['devices']} device(s)); "
-                 f"1 device: {vm[('FSFB', 4096)]['runs_per_s'] / sc:,.0f}x | {'yes' if ratio >= 1000 else 'no'} |")
+        L.append(f"| >= {SCIPY_RATIO_TARGET:g}x scipy loop at N = 4096 (warm) | {ratio:,.0f}x ({best4096['devices']} device(s)); "
+                 f"1 device: {vm[('FSFB', 4096)]['runs_per_s'] / sc:,.0f}x | {'yes' if ratio >= SCIPY_RATIO_TARGET else 'no'} |")
     L.extend(solver_target_rows(res, best4096))
     for label, rows in (("1 device", vm), ("sharded", {("FSFB", k): v for k, v in sh.items()})):
         a, b = rows.get(("FSFB", 4096)), rows.get(("FSFB", 16384))
