@@ -13,6 +13,12 @@ STEPS_TARGET = 1600  # median steps per run at default gains (the plant's count 
 STIFF_RATIO_TARGET = 2.0  # a stiff case's steps over the default run's
 PEER_RATIO_TARGET = 20.0  # throughput over the numba + LSODA peer on all cores
 MILLION_TIME_TARGET_S = 600.0  # 10^6 default-config runs through clx run
+GROWTH_RATIO_TARGET = 1.3  # per-run cost at N = 16384 over N = 4096
+CEILING_RATIO_TARGET = 2.0  # the fixed-step fused ceiling's throughput over clx's
+COLD_COMPILE_TARGET_S = 30.0  # trace + XLA compile in a fresh process, empty cache
+WARM_COMPILE_TARGET_S = 10.0  # the same with the persistent cache warm
+MEMORY_TARGET_MIB = 4096.0  # peak RSS of the chunked 10^6 job
+
 
 def plot(res: dict, path: pathlib.Path) -> None:
     import matplotlib
@@ -215,28 +221,29 @@ def report(res: dict) -> str:
         a, b = rows.get(("FSFB", 4096)), rows.get(("FSFB", 16384))
         if a and b:
             g = b["per_run_ms"] / a["per_run_ms"]
-            L.append(f"| per-run cost N = 16384 within 1.3x of N = 4096 ({label}) | {g:.2f}x "
-                     f"(peak RSS {a['peak_rss_mib']:.0f} -> {b['peak_rss_mib']:.0f} MiB) | {'yes' if g <= 1.3 else 'no'} |")
+            L.append(f"| per-run cost N = 16384 within {GROWTH_RATIO_TARGET:g}x of N = 4096 ({label}) | {g:.2f}x "
+                     f"(peak RSS {a['peak_rss_mib']:.0f} -> {b['peak_rss_mib']:.0f} MiB) | "
+                     f"{'yes' if g <= GROWTH_RATIO_TARGET else 'no'} |")
     ref = vm.get(("FSFB", c["n"]))
     if ref:
         g = c["runs_per_s"] / ref["runs_per_s"]
-        L.append(f"| within 2x of the fixed-step fused ceiling (same N = {c['n']}, 1 device) | ceiling is {g:.1f}x faster "
-                 f"| {'yes' if g <= 2 else 'no'} |")
+        L.append(f"| within {CEILING_RATIO_TARGET:g}x of the fixed-step fused ceiling (same N = {c['n']}, 1 device) | "
+                 f"ceiling is {g:.1f}x faster | {'yes' if g <= CEILING_RATIO_TARGET else 'no'} |")
     if "compile" in res:
         co = res["compile"]
-        L.append(f"| cold compile under 30 s | {co['cold']['compile_s']:.1f} s (trace + XLA, N = {co['n']}) | "
-                 f"{'yes' if co['cold']['compile_s'] < 30 else 'no'} |")
+        L.append(f"| cold compile under {COLD_COMPILE_TARGET_S:g} s | {co['cold']['compile_s']:.1f} s (trace + XLA, "
+                 f"N = {co['n']}) | {'yes' if co['cold']['compile_s'] < COLD_COMPILE_TARGET_S else 'no'} |")
         L.append(f"| second process reuses the persistent cache, starts in seconds | {co['warm']['compile_s']:.1f} s "
                  f"(import + compile {co['warm']['import_and_compile_s']:.1f} s; cold {co['cold']['import_and_compile_s']:.1f} s) "
-                 f"| {'yes' if co['warm']['compile_s'] < 10 else 'no'} |")
+                 f"| {'yes' if co['warm']['compile_s'] < WARM_COMPILE_TARGET_S else 'no'} |")
     if "million" in res:
         for r in res["million"].get("runs", []):
             ext = (f"; extrapolated to {r['extrapolated_to']:,}: {r['extrapolated_wall_s'] / 3600:.1f} h"
                    if r.get("extrapolated_to") else "")
-            L.append(f"| 10^6 runs in chunks, peak memory < 4 GiB | ran {r['n']:,} runs ({r['n_chunks']} chunks of "
+            L.append(f"| 10^6 runs in chunks, peak memory < {MEMORY_TARGET_MIB / 1024:g} GiB | ran {r['n']:,} runs ({r['n_chunks']} chunks of "
                      f"{r['chunk_size']}, {r.get('devices_used', 1)} devices): {r['wall_s'] / 60:.1f} min, "
                      f"{r['runs_per_s']:.0f} runs/s, peak RSS {r['peak_rss_mib']:.0f} MiB{ext} | "
-                     f"{'memory: yes' if r['peak_rss_mib'] < 4096 else 'no'}"
+                     f"{'memory: yes' if r['peak_rss_mib'] < MEMORY_TARGET_MIB else 'no'}"
                      f"{'' if r['n'] >= 1_000_000 else '; 10^6 itself not run'} |")
             if r["n"] >= 1_000_000:
                 wall = r["n"] / r.get("runs_per_s_alone", r["runs_per_s"])
