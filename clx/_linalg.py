@@ -173,3 +173,20 @@ def solve(A: Float[Array, "m m"], B: Array) -> Array:
 def inv(A: Float[Array, "m m"]) -> Float[Array, "m m"]:
     """``A^-1`` (``solve`` against the identity)."""
     return solve(A, jnp.eye(A.shape[-1], dtype=A.dtype))
+
+
+def inv_unpivoted(A: Float[Array, "m m"]) -> Float[Array, "m m"]:
+    """``A^-1`` by in-place Gauss-Jordan elimination without pivoting, for ``W = I - h gamma J``
+    (near the identity at small steps; a zero pivot gives a non-finite result, which a step-size
+    controller rejects). Measured under vmap at 21 x 21: 2.3x faster than ``inv``, whose pivot
+    search and row exchange are a gather and a scatter per column (11 against 26 us a matrix)."""
+    m = A.shape[-1]
+    rows = jnp.arange(m)
+    M = A
+    for k in range(m):
+        p_inv = 1.0 / M[k, k]
+        col = M[:, k]
+        row = M[k] * p_inv
+        M = M - jnp.outer(col, row)
+        M = M.at[k].set(row).at[:, k].set(jnp.where(rows == k, p_inv, -col * p_inv))
+    return M

@@ -1,6 +1,6 @@
 """Which solver a run uses: the names in ``SOLVERS``, the ``"auto"`` rule, and the closed
 loop's structured linear parts that the structured solvers (``IMEXKenCarp``, ``ETDRK4``) are
-bound to."""
+bound to (``Rodas5`` needs none)."""
 
 import diffrax
 import equinox as eqx
@@ -12,6 +12,7 @@ from ._closed_loop import ClosedLoopState
 from ._controller import AbstractController
 from ._misc import is_concrete
 from ._rk import unrolled
+from ._rosenbrock import Rodas5
 from ._solver import ETDRK4, IMEXKenCarp, JacobianBlock, cl_operator
 
 
@@ -41,7 +42,7 @@ def closed_loop_arm_linear_part(t, s: ClosedLoopState, args) -> ClosedLoopState:
     return ops
 
 
-SOLVERS = ("auto", "etdrk4", "kencarp5", "kencarp5_arm", "kencarp4", "tsit5")
+SOLVERS = ("auto", "etdrk4", "kencarp5", "kencarp5_arm", "kencarp4", "rodas5", "rodas5p", "tsit5")
 
 
 DEFAULT_SOLVER = "auto"  # why: benchmarks/notes.md, "The solver (issue 9)" sections
@@ -67,7 +68,9 @@ def resolve_solver(solver, controller: AbstractController | None = None, init_st
     ``init_state()`` (a function giving the law's initial state, traced abstractly).
     ``"kencarp5"``: ``IMEXKenCarp`` with the closed loop's CL operator implicit (the choice for
     stiff CL gains); ``"kencarp5_arm"``: the arm's ``(q, dq, tau_f)`` block implicit too (the
-    choice for large damping gains); ``"kencarp4"``, ``"etdrk4"``: the other structured solvers;
+    choice for large damping gains); ``"rodas5"``, ``"rodas5p"``: ``Rodas5``, the whole loop's
+    Jacobian each step (the fewest steps, insensitive to every stiff gain, for any law; each step
+    costs several KenCarp5 steps); ``"kencarp4"``, ``"etdrk4"``: the other structured solvers;
     ``"tsit5"``: explicit Tsit5. A diffrax solver is used as given (explicit RK tableaus with
     unrolled stages); an unbound ``IMEXKenCarp`` or ``ETDRK4`` gets the closed loop's operator."""
     if solver is None or isinstance(solver, str):
@@ -80,6 +83,8 @@ def resolve_solver(solver, controller: AbstractController | None = None, init_st
             name = auto_solver(controller, jax.eval_shape(init_state))
         if name == "etdrk4":
             solver = ETDRK4()
+        elif name.startswith("rodas"):
+            return Rodas5(variant=name)
         elif name == "kencarp5_arm":
             return IMEXKenCarp(linear_part=closed_loop_arm_linear_part, variant=5)
         elif name.startswith("kencarp"):

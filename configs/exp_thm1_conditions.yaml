@@ -6,8 +6,9 @@
 # trajectory only). Bounding functions rho1 = rho2 = 1 + |x| (the library default). The k_n2
 # term makes v_r ~ 2e4 * rho1_bar^2: the arm's velocity mode reaches -1.2e5 1/s, which holds an
 # explicit solver to ~2e5 steps per simulated second (Tsit5: ~4e6 steps for t1 = 20). The
-# "kencarp5_arm" solver takes that block implicitly (~9,000 steps for t1 = 20; issue 9), so this
-# batch runs at full size. Same sampling as thm1_fsfb.yaml.
+# "rodas5" solver linearises the whole loop each step (1,500-2,000 steps for t1 = 20; issue 9), so this
+# batch runs at full size: 1024 runs in 42 s on 2 cores, every one ok ("kencarp5_arm", which takes
+# only the arm's block implicitly: 370 s, 16 runs stalled at max_steps).
 name: exp-thm1-conditions
 description: Theorem 1 with damping gains satisfying (kn01)/(kn02) (10x their lower bounds)
 seed: 0
@@ -25,7 +26,6 @@ sampling:
   q0: {uniform: [-0.5, 0.5]}
   theta_hat0: 0.0
   theta: {relative_uniform: 0.2}
-# A run needs 5,000-11,000 steps in all; 7 of the first 256 draws stall in the segment after the
-# first recording instant (the damping switches on, v_r ~ 4e4) and would hold the whole batch to
-# max_steps iterations: 50,000 per segment flags them (status max_steps) without that cost.
-solver: {method: kencarp5_arm, rtol: 1.0e-6, atol: 1.0e-8, max_steps: 50000}
+# max_steps: a run needs 1,500-2,000 steps in all; 50,000 per segment would flag a stalled draw
+# (status max_steps) without holding the whole batch to that many iterations.
+solver: {method: rodas5, rtol: 1.0e-6, atol: 1.0e-8, max_steps: 50000}

@@ -63,6 +63,16 @@ def test_cholesky_triangular_inverse_and_solves_match_lapack(m):
                                rtol=1e-9, atol=1e-10)
 
 
+@pytest.mark.parametrize("m", [*SIZES, 21])
+def test_unpivoted_inverse_matches_lapack_on_rosenbrock_like_matrices(m):
+    """``I - h gamma J`` for random ``J`` of growing ``h``: Rodas5's ``W`` (21 x 21 for the closed loop)."""
+    rng = np.random.default_rng(200 + m)
+    for hg in (1e-3, 1e-1, 10.0):
+        W = np.eye(m) - hg * rng.normal(size=(64, m, m))
+        np.testing.assert_allclose(jax.vmap(linalg.inv_unpivoted)(jnp.asarray(W)), np.linalg.inv(W),
+                                   rtol=1e-7, atol=1e-9 * np.abs(np.linalg.inv(W)).max())
+
+
 def test_solve_pivots():
     """A zero leading entry: elimination without row exchanges would divide by zero."""
     A = np.array([[0.0, 2.0, 1.0], [1.0, 1.0, 0.0], [3.0, 0.0, 1.0]])
@@ -74,7 +84,7 @@ def _custom_calls(lowered) -> set[str]:
     return set(re.findall(r"custom_call @(\w+)", lowered.as_text()))
 
 
-@pytest.mark.parametrize("solver", [None, pytest.param("kencarp5_arm", marks=pytest.mark.slow), pytest.param("tsit5", marks=pytest.mark.slow)])
+@pytest.mark.parametrize("solver", [None, "rodas5", pytest.param("kencarp5_arm", marks=pytest.mark.slow), pytest.param("tsit5", marks=pytest.mark.slow)])
 def test_a_batch_of_runs_holds_no_lapack_call(solver):
     system, traj, stack = default_setup()
     ctrl = clx.controllers.OFBComposite()  # P's gain: the CL operator's Cholesky and eigh every segment

@@ -1,4 +1,4 @@
-"""The structured solvers (IMEXKenCarp, ETDRK4): order of convergence on a problem with a known
+"""The structured solvers (IMEXKenCarp, ETDRK4) and the Rosenbrock solver (Rodas5): order of convergence on a problem with a known
 solution, phi functions against a matrix exponential, agreement with Tsit5 on every controller,
 the stiff cases, vmap against single runs, gradients against finite differences."""
 
@@ -49,6 +49,8 @@ SOLVERS = {
     "kencarp5_block_one_newton_step": (lambda: clx.IMEXKenCarp(linear_part=_block_part, variant=5), 4),
     "etdrk4": (lambda: clx.ETDRK4(linear_part=_linear_part), 4),
     "etdrk4_no_operator": (lambda: clx.ETDRK4(), 4),  # L = 0: classical RK4 4(3)
+    "rodas5": (lambda: clx.Rodas5(), 5),  # needs no linear part: the whole Jacobian, f_t too (_field is time-varying)
+    "rodas5p": (lambda: clx.Rodas5(variant="rodas5p"), 5),
 }
 
 
@@ -129,15 +131,16 @@ def _run(ctrl, solver, t1=6.0, rtol=1e-10, q0=(0.4, -0.3), **kw):
                         solver=solver, rtol=rtol, atol=rtol * 1e-2, **kw)
 
 
+@pytest.mark.parametrize("solver", ["kencarp5", "rodas5"])
 @pytest.mark.parametrize(
     "name", ["FSFB", pytest.param("OFBGradient", marks=pytest.mark.slow), pytest.param("OFBComposite", marks=pytest.mark.slow),
              pytest.param("NoCL", marks=pytest.mark.slow),
              pytest.param("SlotineLi", marks=pytest.mark.slow), pytest.param("ICL", marks=pytest.mark.slow)]
 )
-def test_agrees_with_tsit5_at_tight_tolerance(name):
+def test_agrees_with_tsit5_at_tight_tolerance(name, solver):
     ctrl = _controllers()[name]
     ref = _run(ctrl, "tsit5")
-    sol = _run(ctrl, "kencarp5")
+    sol = _run(ctrl, solver)
     assert int(sol.status) == int(ref.status) == 0
     # the CL term was active (stack recorded over 0.5-5 s) and the estimate moved
     assert float(jnp.max(jnp.abs(ref.theta_hat[-1]))) > 0.1
@@ -173,9 +176,11 @@ def test_a_law_without_structure_runs_on_the_explicit_path():
     system, _, _ = default_setup()
     ops = clx.closed_loop_linear_part(0.0, _run(ctrl, "tsit5", t1=1.0, rtol=1e-8).final_state, (system, ctrl, None, None))
     assert all(leaf is None for leaf in jax.tree_util.tree_leaves(ops, is_leaf=lambda x: x is None))
-    ref, sol = _run(ctrl, "tsit5", t1=1.0, rtol=1e-8), _run(ctrl, "kencarp5", t1=1.0, rtol=1e-8)
-    assert int(sol.status) == 0
-    np.testing.assert_allclose(sol.theta_hat, ref.theta_hat, atol=1e-6)
+    ref = _run(ctrl, "tsit5", t1=1.0, rtol=1e-8)
+    for solver in ("kencarp5", "rodas5"):  # Rodas5 needs no structure: it linearises the whole loop
+        sol = _run(ctrl, solver, t1=1.0, rtol=1e-8)
+        assert int(sol.status) == 0
+        np.testing.assert_allclose(sol.theta_hat, ref.theta_hat, atol=1e-6, err_msg=solver)
 
 
 @pytest.mark.parametrize(
@@ -206,6 +211,30 @@ def test_stiff_cl_gains_run_to_t1():
 
 
 KN_CONDITIONS = dict(kn1=0.125, kn2=2.384)  # 10x the (kn01)/(kn02) bounds: configs/exp_thm1_conditions.yaml
+
+
+@pytest.mark.parametrize("gains", [dict(k_theta=10.0), dict(gamma=50.0), KN_CONDITIONS], ids=["k_theta", "Gamma", "k_n"])
+def test_rodas5_runs_every_stiff_case_in_at_most_twice_the_default_steps(gains):
+    """Issue 9's stiffness target, for each case: the CL gain, the adaptation gain (its coupling
+    with the arm is outside the CL block) and the damping gains (the arm's velocity mode, about
+    -2e5 1/s; Tsit5 ~5e4 steps per simulated second). Measured at t1 = 8: 1.35x, 1.36x, 1.59x."""
+    run = lambda ctrl: _run(ctrl, "rodas5", t1=8.0, rtol=1e-6, max_steps=100_000)
+    base, sol = run(clx.controllers.FSFB()), run(clx.controllers.FSFB(**gains))
+    assert clx.STATUS_NAMES[int(sol.status)] == "ok" and float(sol.t_end) == 8.0
+    assert int(sol.num_steps) <= 2 * int(base.num_steps), (int(sol.num_steps), int(base.num_steps))
+
+
+def test_rodas5_rejects_a_step_whose_unpivoted_elimination_breaks_down():
+    """``y' = J y`` with ``J_00 = 1 / (h gamma)`` at the first try ``h = dt0``: ``W = I - h gamma J``
+    has a zero first pivot (though ``W`` itself is invertible), the step comes out non-finite and
+    is rejected and retried smaller, and the solve still ends at the matrix exponential's value."""
+    gamma = 0.19  # Rodas5's
+    J = jnp.array([[2.0, 1.0], [-3.0, -1.0]])
+    dt0 = 1.0 / (gamma * float(J[0, 0]))
+    sol = diffrax.diffeqsolve(diffrax.ODETerm(lambda t, y, args: J @ y), clx.Rodas5(), 0.0, 1.0, dt0, jnp.array([1.0, 0.5]),
+                              stepsize_controller=diffrax.PIDController(rtol=1e-10, atol=1e-12), max_steps=10_000)
+    assert int(sol.stats["num_rejected_steps"]) >= 1
+    np.testing.assert_allclose(sol.ys[-1], scipy.linalg.expm(np.asarray(J)) @ np.array([1.0, 0.5]), rtol=1e-8)
 
 
 # Two draws of configs/exp_thm1_conditions.yaml that stalled (max_steps in the segment after
@@ -248,7 +277,7 @@ def test_arm_block_agrees_with_tsit5_on_the_damping_gain_case():
 
 
 @pytest.mark.slow  # long: the default run stays under 10 minutes on 2 cores
-@pytest.mark.parametrize("solver", ["kencarp5", "kencarp5_arm"])
+@pytest.mark.parametrize("solver", ["kencarp5", "kencarp5_arm", "rodas5"])
 def test_vmap_of_runs_equals_single_runs(solver):
     q0s = jnp.array([[0.4, -0.3], [-0.2, 0.5], [0.1, 0.1]])
     run = lambda q0: _run(clx.controllers.OFBComposite(), solver, t1=6.0, rtol=1e-6, q0=q0)
@@ -261,9 +290,10 @@ def test_vmap_of_runs_equals_single_runs(solver):
 
 
 @pytest.mark.slow  # reverse mode through the segmented solve: ~1 min to compile on a quiet 2-core machine
-def test_gradient_through_the_solver_matches_finite_differences():
+@pytest.mark.parametrize("solver", ["kencarp5", "rodas5"])
+def test_gradient_through_the_solver_matches_finite_differences(solver):
     def loss(kp):
-        sol = _run(clx.controllers.FSFB(kp=kp), "kencarp5", t1=3.0, rtol=1e-10)
+        sol = _run(clx.controllers.FSFB(kp=kp), solver, t1=3.0, rtol=1e-10)
         return jnp.sum(sol.theta_tilde[-1] ** 2) + jnp.sum(sol.e[-1] ** 2)
 
     g = float(jax.grad(loss)(jnp.asarray(20.0)))

@@ -30,7 +30,7 @@ Schema (defaults in brackets)::
     stack:      {times: [t1, ..., tN] | {linspace: [start, stop, N]}, refresh: null | {period: T}}
     sampling:   q0 [0.0], theta ["nominal"], theta_hat0 [0.0], dq0 [0.0],
                 violate_assumption1: bool [false]  (needed to give a non-zero dq0)
-    solver:     {method [auto] (auto | tsit5 | kencarp5 | kencarp5_arm | kencarp4 | etdrk4),
+    solver:     {method [auto] (auto | tsit5 | kencarp5 | kencarp5_arm | kencarp4 | etdrk4 | rodas5 | rodas5p),
                  rtol [1e-6], atol [1e-8], max_steps [100000], divergence_bound [1e6]}
     output:     {n_save [101], n_trajectories [8], hist_bins [240], hist_range [[-14, 6]],
                  plots [true]}

@@ -109,7 +109,7 @@ class SamplingConfig(Strict):
 
 
 class SolverConfig(Strict):
-    method: Literal["auto", "tsit5", "kencarp5", "kencarp5_arm", "kencarp4", "etdrk4"] = "auto"  # clx.SOLVERS
+    method: Literal["auto", "tsit5", "kencarp5", "kencarp5_arm", "kencarp4", "etdrk4", "rodas5", "rodas5p"] = "auto"  # clx.SOLVERS
     rtol: float = Field(1e-6, gt=0)
     atol: float = Field(1e-8, gt=0)
     max_steps: int = Field(100_000, gt=0)
