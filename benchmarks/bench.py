@@ -118,14 +118,15 @@ def full(args) -> dict:
             res["sharded"].append(r)
             say(f"  compile {r['compile_s']:.1f} s, {r['wall_s']:.2f} s warm, {r['runs_per_s']:.1f} runs/s")
 
-    say(f"solvers: steps, accuracy and stiff cases ({args.acc_runs} runs); {args.alt_solver} rows at N = {args.alt_sizes}")
+    say(f"solvers: steps, accuracy and stiff cases ({args.acc_runs} runs); {args.alt_solvers} rows at N = {args.alt_sizes}")
     res["solvers"] = bench_solvers(x, args.acc_runs, dev0, quick=args.quick)
     res["vmap_alt"] = []
-    for n in [int(v) for v in args.alt_sizes.split(",") if v]:
-        r = bench_vmap("FSFB", x, n, dev0, repeats=3 if n <= 256 else 1, solver=args.alt_solver)
-        r.pop("out")
-        res["vmap_alt"].append(r)
-        say(f"  {args.alt_solver} N = {n}: {r['runs_per_s']:.1f} runs/s, {r['steps_mean']:.0f} steps/run")
+    for solver in [v for v in args.alt_solvers.split(",") if v]:
+        for n in [int(v) for v in args.alt_sizes.split(",") if v]:
+            r = bench_vmap("FSFB", x, n, dev0, repeats=3 if n <= 256 else 1, solver=solver)
+            r.pop("out")
+            res["vmap_alt"].append(r)
+            say(f"  {solver} N = {n}: {r['runs_per_s']:.1f} runs/s, {r['steps_mean']:.0f} steps/run")
 
     say(f"scipy peers with a numba-compiled RHS, one process per core, {args.peer_runs} runs each")
     res["peers"] = bench_peers(x, args.peer_runs)
@@ -215,9 +216,9 @@ def main(argv=None):
     p.add_argument("--acc-runs", type=int, default=8, help="runs for the accuracy match of the RK4 ceiling")
     p.add_argument("--probe-n", type=int, default=4096, help="batch size of the compile-cache probe")
     p.add_argument("--no-probe", action="store_true")
-    p.add_argument("--alt-solver", default="tsit5", help="solver of the extra FSFB rows (clx.SOLVERS; the "
-                   "default rows use clx's default, \"auto\": kencarp5 for FSFB)")
-    p.add_argument("--alt-sizes", default="256,4096", help="FSFB batch sizes also run with --alt-solver")
+    p.add_argument("--alt-solvers", default="tsit5,rodas5", help="solvers of the extra FSFB rows, comma-separated "
+                   "(clx.SOLVERS; the default rows use clx's default, \"auto\": kencarp5 for FSFB)")
+    p.add_argument("--alt-sizes", default="256,4096", help="FSFB batch sizes also run with each --alt-solvers entry")
     p.add_argument("--peer-runs", type=int, default=32, help="runs of each numba+scipy peer (split over the cores)")
     p.add_argument("--quick", action="store_true", help="smoke test: small sizes, written to a temporary folder")
     p.add_argument("--report-only", action="store_true", help="rewrite RESULTS.md and scaling.png from results.json")

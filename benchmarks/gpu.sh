@@ -10,8 +10,9 @@
 # figures were measured with), prints the card, then runs `python -m benchmarks.bench` with the
 # GPU as device 0 (the vmap rows) and every visible GPU for the sharded rows. The scipy baseline
 # and the numba+scipy peers still run on the host CPU. The clx rows use the default solver
-# ("auto": IMEXKenCarp "kencarp5" for these laws); the solver section (every solver, the stiff
-# cases) and the --alt-sizes rows (Tsit5) run beside it in the same run. Arguments are passed to benchmarks/bench.py.
+# ("auto": IMEXKenCarp "kencarp5" for these laws); the solver section (every solver, Rodas5 among
+# them, and the stiff cases) and the --alt-sizes rows (--alt-solvers, default Tsit5 and Rodas5) run
+# beside it in the same run. Arguments are passed to benchmarks/bench.py.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 

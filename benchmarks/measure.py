@@ -138,7 +138,7 @@ def bench_ceiling(x: dict, n: int, device, n_acc: int, clx_finals: np.ndarray | 
 STIFF_CASES = {"default": {}, "k_theta = 10": {"k_theta": 10.0}, "Gamma x 10": {"gamma": 50.0},
                "k_n at 10x bounds": {"kn1": 0.125, "kn2": 2.384}}  # configs/exp_thm1_conditions.yaml
 # On the k_n case Tsit5 needs ~1e6 steps per run and the CL-only IMEX solvers stall: not run.
-VELOCITY_STIFF_ONLY = {"k_n at 10x bounds": ("kencarp5_arm",)}
+VELOCITY_STIFF_ONLY = {"k_n at 10x bounds": ("kencarp5_arm", "rodas5", "rodas5p")}
 
 
 def bench_solvers(x: dict, n_acc: int, device, quick: bool = False) -> dict:
@@ -149,7 +149,8 @@ def bench_solvers(x: dict, n_acc: int, device, quick: bool = False) -> dict:
     xa = _on(device, {k: v[:n_acc] for k, v in x.items()})
     ref = state_vector(jax.jit(batch_fn("FSFB", rtol=1e-12, atol=1e-14, max_steps=1_000_000, solver="tsit5"))(xa))
     out = dict(n_runs=n_acc, rows=[])
-    solvers = ("tsit5", "kencarp5") if quick else ("tsit5", "kencarp5", "kencarp5_arm", "kencarp4", "etdrk4")
+    solvers = ("tsit5", "kencarp5", "rodas5") if quick else ("tsit5", "kencarp5", "kencarp5_arm", "kencarp4", "etdrk4",
+                                                             "rodas5", "rodas5p")
     for solver in solvers:
         for case, gains in STIFF_CASES.items() if not quick else [("default", {})]:
             if solver not in VELOCITY_STIFF_ONLY.get(case, (solver,)):

@@ -78,14 +78,13 @@ def report_solvers(res: dict, sc: float) -> list[str]:
     rows = res.get("vmap_alt") or []
     if rows:
         default = {r["n"]: r for r in res["vmap"] if r["controller"] == "FSFB"}
-        alt = rows[0]["solver"]
-        L.append(f"`{alt}` against the default solver (FSFB), same run, 1 device (ratio = {alt} / default):\n")
-        L.append(f"| N | {alt} runs/s | default runs/s | ratio | {alt} steps | default steps |")
-        L.append("|---:|---:|---:|---:|---:|---:|")
+        L.append("Other solvers against the default solver (FSFB), same run, 1 device (ratio = solver / default):\n")
+        L.append("| solver | N | runs/s | default runs/s | ratio | steps | default steps |")
+        L.append("|---|---:|---:|---:|---:|---:|---:|")
         for r in rows:
             d = default.get(r["n"])
             if d:
-                L.append(f"| {r['n']} | {_fmt(r['runs_per_s'])} | {_fmt(d['runs_per_s'])} | "
+                L.append(f"| {r['solver']} | {r['n']} | {_fmt(r['runs_per_s'])} | {_fmt(d['runs_per_s'])} | "
                          f"{r['runs_per_s'] / d['runs_per_s']:.2f} | {r['steps_mean']:.0f} | {d['steps_mean']:.0f} |")
         L.append("")
     peers = res.get("peers")
@@ -124,20 +123,30 @@ def solver_target_rows(res: dict, best4096: dict | None) -> list[str]:
                      f"({best['steps_median'] / STEPS_TARGET:.2f}x the target; fewest at any error: {fewest['solver']} "
                      f"{fewest['steps_median']:,.0f} at {fewest['max_abs_error']:.2g}) | "
                      f"{'yes' if best['steps_median'] <= STEPS_TARGET else 'no'} |")
+        stiff_cases = [case for case in STIFF_CASES if case != "default"]
+        by_solver = {}  # solver -> (worst ratio, cells) over its own default-gain steps, where it ran every case
+        for solver in dict.fromkeys(r["solver"] for r in sv["rows"]):
+            d = rows.get((solver, "default"))
+            if d is None or any((solver, case) not in rows for case in stiff_cases):
+                continue
+            ratios = {case: rows[(solver, case)]["steps_median"] / d["steps_median"] for case in stiff_cases}
+            by_solver[solver] = (max(ratios.values()), "; ".join(f"{case} {g:.2f}x" for case, g in ratios.items()))
         d = rows.get(("kencarp5", "default"))
-        if d:
+        if d:  # the default solver, with kencarp5_arm standing in where kencarp5 does not run
             cells, worst = [], 0.0
-            for case in STIFF_CASES:
-                if case == "default":
-                    continue
-                r = rows.get(("kencarp5", case)) or next((rows[k] for k in rows if k[1] == case), None)
-                if r is None:
-                    continue
-                g = r["steps_median"] / d["steps_median"]
-                worst = max(worst, g)
-                cells.append(f"{case} {g:.2f}x" + ("" if r["solver"] == "kencarp5" else f" ({r['solver']})"))
-            L.append(f"| stiff cases <= {STIFF_RATIO_TARGET:g}x the default run's steps (over kencarp5's default-gain "
-                     f"steps) | {'; '.join(cells)} | {'yes' if worst <= STIFF_RATIO_TARGET else 'no'} |")
+            for case in stiff_cases:
+                r = rows.get(("kencarp5", case)) or rows.get(("kencarp5_arm", case))
+                if r is not None:
+                    g = r["steps_median"] / d["steps_median"]
+                    worst = max(worst, g)
+                    cells.append(f"{case} {g:.2f}x" + ("" if r["solver"] == "kencarp5" else f" ({r['solver']})"))
+            by_solver.setdefault("kencarp5", (worst, "; ".join(cells)))
+        if by_solver:
+            least = min(by_solver, key=lambda k: by_solver[k][0])
+            others = [f"{k}: {c}" for k, (_, c) in by_solver.items() if k != least]
+            L.append(f"| stiff cases <= {STIFF_RATIO_TARGET:g}x the default run's steps (each solver over its own "
+                     f"default-gain steps) | {least}: {by_solver[least][1]}" + (f" (others: {' / '.join(others)})" if others else "")
+                     + f" | {'yes' if by_solver[least][0] <= STIFF_RATIO_TARGET else 'no'} |")
     peer = (res.get("peers") or {}).get("LSODA")
     if isinstance(peer, dict) and best4096:
         g = best4096["runs_per_s"] / peer["runs_per_s"]

@@ -175,16 +175,23 @@ def inv(A: Float[Array, "m m"]) -> Float[Array, "m m"]:
     return solve(A, jnp.eye(A.shape[-1], dtype=A.dtype))
 
 
+PIVOT_TOLERANCE = 1e-12  # relative to max |A_ij|: below it a pivot reads as zero
+
+
 def inv_unpivoted(A: Float[Array, "m m"]) -> Float[Array, "m m"]:
     """``A^-1`` by in-place Gauss-Jordan elimination without pivoting, for ``W = I - h gamma J``
-    (near the identity at small steps; a zero pivot gives a non-finite result, which a step-size
-    controller rejects). Measured under vmap at 21 x 21: 2.3x faster than ``inv``, whose pivot
-    search and row exchange are a gather and a scatter per column (11 against 26 us a matrix)."""
+    (near the identity at small steps). A pivot below ``PIVOT_TOLERANCE max |A_ij|`` gives a
+    non-finite result (which a step-size controller rejects), not a finite, inaccurate inverse.
+    Measured under vmap at 21 x 21: 2.3x faster than ``inv``, whose pivot search and row exchange
+    are a gather and a scatter per column (11 against 26 us a matrix)."""
     m = A.shape[-1]
     rows = jnp.arange(m)
+    threshold = PIVOT_TOLERANCE * jnp.max(jnp.abs(A))
     M = A
     for k in range(m):
-        p_inv = 1.0 / M[k, k]
+        pivot = M[k, k]
+        usable = jnp.abs(pivot) > threshold
+        p_inv = jnp.where(usable, 1.0 / jnp.where(usable, pivot, 1.0), jnp.nan)
         col = M[:, k]
         row = M[k] * p_inv
         M = M - jnp.outer(col, row)

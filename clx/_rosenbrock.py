@@ -14,14 +14,16 @@ Stages, in Hairer and Wanner's transformed form (Solving ODEs II, IV.7, (7.25)):
 
     (I / (h gamma) - J) k_i = f(t0 + c_i h, y0 + sum_j a_ij k_j) + sum_j (C_ij / h) k_j + h d_i f_t,
 
-``y1 = y0 + sum_{j <= 6} a_6j k_j + k_6 + k_7 + k_8`` (stiffly accurate: the last stages are
+``y1 = y0 + sum_{j <= 5} a_6j k_j + k_6 + k_7 + k_8`` (stiffly accurate: the last stages are
 evaluated at the solution itself) and the embedded fourth-order estimate is ``k_8``. Tableaus:
 Di Marzo's Rodas5 (1993; ``variant="rodas5"``) and Steinebach's Rodas5P (2023, tuned for
 moderate tolerances, ``variant="rodas5p"``), eight stages, order 5(4), both stiffly accurate.
 The coefficients below are the published ones.
 
 Cost of a step: eight evaluations of ``f``, the linearisation with ``size(y) + 1`` tangents, one
-``size(y) x size(y)`` inverse (``_linalg.inv``, no LAPACK) and eight products with it.
+``size(y) x size(y)`` inverse (``_linalg.inv_unpivoted``, no LAPACK) and eight products with it.
+Measured (FSFB, 21 states, ``vmap`` of 1024 runs, one core): ~24 us a step against KenCarp5's
+~2.9 us, of which the linearisation is ~8 us and the inverse ~13 us (benchmarks/notes.md).
 """
 
 from typing import ClassVar
@@ -98,7 +100,7 @@ class Rodas5(diffrax.AbstractAdaptiveSolver):
         return 5
 
     def error_order(self, terms):
-        return 4
+        return 5  # the local order of the estimate k_8, as diffrax counts it (Tsit5's 5(4): 5)
 
     def init(self, terms, t0, t1, y0, args):
         return None
@@ -130,6 +132,8 @@ class Rodas5(diffrax.AbstractAdaptiveSolver):
             return hg * (W_inv @ rhs)
 
         c, d, a, C = (0.0, *tab["c"], 1.0, 1.0, 1.0), tab["d"], tab["a"], tab["C"]
+        # h = 0 in a finished run's lanes of a vmapped loop: 0 there, not inf * 0 (NaN in reverse mode)
+        inv_h = jnp.where(h == 0, 0.0, 1.0 / jnp.where(h == 0, 1.0, h))
 
         def combine(coefficients, vectors, scale=1.0):
             return sum((coefficient * scale) * v for coefficient, v in zip(coefficients, vectors))
@@ -139,7 +143,7 @@ class Rodas5(diffrax.AbstractAdaptiveSolver):
         for i in range(1, 8):
             # stages 7 and 8 are evaluated where the previous one ended (stiffly accurate)
             z = z0 + combine(a[i - 1], ks) if i <= 5 else z + ks[-1]
-            rhs = f(t0 + c[i] * h, z) + combine(C[i - 1], ks, 1.0 / h)
+            rhs = f(t0 + c[i] * h, z) + combine(C[i - 1], ks, inv_h)
             if i < len(d):
                 rhs = rhs + (h * d[i]) * f_t
             ks.append(solve(rhs))

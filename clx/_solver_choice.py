@@ -32,8 +32,9 @@ def closed_loop_linear_part(t, s: ClosedLoopState, args) -> ClosedLoopState:
 def closed_loop_arm_linear_part(t, s: ClosedLoopState, args) -> ClosedLoopState:
     """``closed_loop_linear_part`` plus the arm's state ``(q, dq)`` and the torque filter ``tau_f``
     as one ``JacobianBlock``, for ``IMEXKenCarp``: the feedback mode ``-M(q)^-1 (K_r + v_r + ...)``
-    is taken implicitly with its forcing (the ``"kencarp5_arm"`` solver, the choice for large
-    damping gains such as ``k_n1``, ``k_n2`` inside (kn01)/(kn02)). Each member is needed there:
+    is taken implicitly with its forcing (the ``"kencarp5_arm"`` solver, for large damping gains
+    such as ``k_n1``, ``k_n2`` inside (kn01)/(kn02), where ``"rodas5"`` is faster and stalls on no
+    draw: benchmarks/notes.md, sixth round). Each member is needed there:
     with ``dq`` alone, ``q`` is a stiff forcing of ``dq`` through ``v_r alpha e`` (2 of 8 runs of
     that config stalled at max_steps); with ``(q, dq)``, ``tau_f`` follows ``v_r r`` (3 of 64)."""
     ops = closed_loop_linear_part(t, s, args)
@@ -67,10 +68,10 @@ def resolve_solver(solver, controller: AbstractController | None = None, init_st
     """``None``: ``DEFAULT_SOLVER``. ``"auto"``: ``auto_solver(controller, ...)`` on the shapes of
     ``init_state()`` (a function giving the law's initial state, traced abstractly).
     ``"kencarp5"``: ``IMEXKenCarp`` with the closed loop's CL operator implicit (the choice for
-    stiff CL gains); ``"kencarp5_arm"``: the arm's ``(q, dq, tau_f)`` block implicit too (the
-    choice for large damping gains); ``"rodas5"``, ``"rodas5p"``: ``Rodas5``, the whole loop's
-    Jacobian each step (the fewest steps, insensitive to every stiff gain, for any law; each step
-    costs several KenCarp5 steps); ``"kencarp4"``, ``"etdrk4"``: the other structured solvers;
+    stiff CL gains); ``"kencarp5_arm"``: the arm's ``(q, dq, tau_f)`` block implicit too;
+    ``"rodas5"``, ``"rodas5p"``: ``Rodas5``, the whole loop's Jacobian each step (the fewest
+    steps, insensitive to every stiff gain, for any law: the choice for large damping gains; a
+    step costs ~8.5 KenCarp5 steps); ``"kencarp4"``, ``"etdrk4"``: the other structured solvers;
     ``"tsit5"``: explicit Tsit5. A diffrax solver is used as given (explicit RK tableaus with
     unrolled stages); an unbound ``IMEXKenCarp`` or ``ETDRK4`` gets the closed loop's operator."""
     if solver is None or isinstance(solver, str):

@@ -26,6 +26,6 @@ sampling:
   q0: {uniform: [-0.5, 0.5]}
   theta_hat0: 0.0
   theta: {relative_uniform: 0.2}
-# max_steps: a run needs 1,500-2,000 steps in all; 50,000 per segment would flag a stalled draw
-# (status max_steps) without holding the whole batch to that many iterations.
+# max_steps 50,000 per segment (half the default): a run needs 1,500-2,000 steps in all, so a draw
+# that stalled would be flagged (status max_steps) without holding the batch to 100,000 iterations.
 solver: {method: rodas5, rtol: 1.0e-6, atol: 1.0e-8, max_steps: 50000}

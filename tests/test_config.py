@@ -169,3 +169,12 @@ def test_grid_sizes_and_sampled_value_forms():
     assert parse_sampled("nominal", relative=True).kind == "nominal"
     with pytest.raises(ValueError, match="only for theta"):
         parse_sampled("nominal", relative=False)
+
+
+def test_the_solver_key_takes_every_name_in_clx_solvers_and_only_those():
+    for name in clx.SOLVERS:
+        assert load_config(BASE, [f"solver.method={name}"]).solver.method == name
+    found, message = problems(["solver.method=rk45"])
+    assert "solver.method" in found
+    for name in clx.SOLVERS:
+        assert name in message

@@ -73,6 +73,13 @@ def test_unpivoted_inverse_matches_lapack_on_rosenbrock_like_matrices(m):
                                    rtol=1e-7, atol=1e-9 * np.abs(np.linalg.inv(W)).max())
 
 
+def test_unpivoted_inverse_is_non_finite_at_a_zero_pivot():
+    """Rodas5 relies on it: a step whose elimination meets a zero pivot is rejected, not accepted
+    with a wrong inverse (here ``W`` is invertible; only the unpivoted elimination fails)."""
+    for W in ([[0.0, 1.0], [1.0, 0.0]], [[1e-17, 1.0], [1.0, 1.0]]):
+        assert not np.all(np.isfinite(np.asarray(linalg.inv_unpivoted(jnp.asarray(W)))))
+
+
 def test_solve_pivots():
     """A zero leading entry: elimination without row exchanges would divide by zero."""
     A = np.array([[0.0, 2.0, 1.0], [1.0, 1.0, 0.0], [3.0, 0.0, 1.0]])

@@ -171,7 +171,7 @@ class _PDOnly(AbstractEstimateStateLaw):
 
 
 @pytest.mark.slow  # ~20-40 s: behind slow to keep the default run under 10 minutes (.ci/run runs it)
-def test_a_law_without_structure_runs_on_the_explicit_path():
+def test_a_law_without_structure_runs_on_the_explicit_path_and_on_rodas5():
     ctrl = _PDOnly()
     system, _, _ = default_setup()
     ops = clx.closed_loop_linear_part(0.0, _run(ctrl, "tsit5", t1=1.0, rtol=1e-8).final_state, (system, ctrl, None, None))
@@ -216,8 +216,8 @@ KN_CONDITIONS = dict(kn1=0.125, kn2=2.384)  # 10x the (kn01)/(kn02) bounds: conf
 @pytest.mark.parametrize("gains", [dict(k_theta=10.0), dict(gamma=50.0), KN_CONDITIONS], ids=["k_theta", "Gamma", "k_n"])
 def test_rodas5_runs_every_stiff_case_in_at_most_twice_the_default_steps(gains):
     """Issue 9's stiffness target, for each case: the CL gain, the adaptation gain (its coupling
-    with the arm is outside the CL block) and the damping gains (the arm's velocity mode, about
-    -2e5 1/s; Tsit5 ~5e4 steps per simulated second). Measured at t1 = 8: 1.35x, 1.36x, 1.59x."""
+    with the arm is outside the CL block) and the damping gains (the arm's velocity mode, 1e5 1/s
+    and faster once the stack records). Measured at t1 = 8: 1.35x, 1.36x, 1.59x."""
     run = lambda ctrl: _run(ctrl, "rodas5", t1=8.0, rtol=1e-6, max_steps=100_000)
     base, sol = run(clx.controllers.FSFB()), run(clx.controllers.FSFB(**gains))
     assert clx.STATUS_NAMES[int(sol.status)] == "ok" and float(sol.t_end) == 8.0
@@ -225,16 +225,21 @@ def test_rodas5_runs_every_stiff_case_in_at_most_twice_the_default_steps(gains):
 
 
 def test_rodas5_rejects_a_step_whose_unpivoted_elimination_breaks_down():
-    """``y' = J y`` with ``J_00 = 1 / (h gamma)`` at the first try ``h = dt0``: ``W = I - h gamma J``
-    has a zero first pivot (though ``W`` itself is invertible), the step comes out non-finite and
-    is rejected and retried smaller, and the solve still ends at the matrix exponential's value."""
+    """``y' = J y`` with ``J_00 = 1 / (h gamma)`` at ``h = dt0``: ``W = I - h gamma J`` has a zero
+    first pivot (though ``W`` itself is invertible), so that step's error estimate is non-finite;
+    a solve that starts with that step rejects it, retries smaller, and ends at ``expm(t1 J) y0``."""
     gamma = 0.19  # Rodas5's
     J = jnp.array([[2.0, 1.0], [-3.0, -1.0]])
+    y0 = jnp.array([1.0, 0.5])
     dt0 = 1.0 / (gamma * float(J[0, 0]))
-    sol = diffrax.diffeqsolve(diffrax.ODETerm(lambda t, y, args: J @ y), clx.Rodas5(), 0.0, 1.0, dt0, jnp.array([1.0, 0.5]),
+    term = diffrax.ODETerm(lambda t, y, args: J @ y)
+    _, y_error, _, _, _ = clx.Rodas5().step(term, 0.0, dt0, y0, None, None, False)
+    assert not np.all(np.isfinite(np.asarray(y_error)))
+    t1 = 3.0
+    sol = diffrax.diffeqsolve(term, clx.Rodas5(), 0.0, t1, dt0, y0,
                               stepsize_controller=diffrax.PIDController(rtol=1e-10, atol=1e-12), max_steps=10_000)
     assert int(sol.stats["num_rejected_steps"]) >= 1
-    np.testing.assert_allclose(sol.ys[-1], scipy.linalg.expm(np.asarray(J)) @ np.array([1.0, 0.5]), rtol=1e-8)
+    np.testing.assert_allclose(sol.ys[-1], scipy.linalg.expm(t1 * np.asarray(J)) @ np.asarray(y0), rtol=1e-8)
 
 
 # Two draws of configs/exp_thm1_conditions.yaml that stalled (max_steps in the segment after
@@ -265,10 +270,11 @@ def test_damping_gains_at_ten_times_their_bounds_run_to_t1(theta, q0):
 
 
 @pytest.mark.slow  # Tsit5 needs ~1e5 steps for these 2 s
-def test_arm_block_agrees_with_tsit5_on_the_damping_gain_case():
+@pytest.mark.parametrize("solver", ["kencarp5_arm", "rodas5"])
+def test_stiff_solvers_agree_with_tsit5_on_the_damping_gain_case(solver):
     ctrl = clx.controllers.FSFB(**KN_CONDITIONS)
     ref = _run(ctrl, "tsit5", t1=2.0, rtol=1e-9, max_steps=1_000_000)
-    sol = _run(ctrl, "kencarp5_arm", t1=2.0, rtol=1e-9)
+    sol = _run(ctrl, solver, t1=2.0, rtol=1e-9)
     assert int(sol.status) == int(ref.status) == 0
     assert int(sol.num_steps) * 10 < int(ref.num_steps)
     for field in ("q", "dq", "theta_hat"):
@@ -287,6 +293,22 @@ def test_vmap_of_runs_equals_single_runs(solver):
         np.testing.assert_allclose(batched.theta_hat[i], single.theta_hat, rtol=1e-9, atol=1e-11)
         assert int(batched.num_steps[i]) == int(single.num_steps)
     assert float(jnp.max(jnp.abs(batched.q[0] - batched.q[1]))) > 1e-3
+
+
+@pytest.mark.slow  # reverse mode through a vmapped Rodas5 batch: its runs end at different steps, so the
+def test_gradient_of_a_rodas5_batch_matches_finite_differences():  # finished run's lanes take h = 0 steps
+    q0s = jnp.array([[0.4, -0.3], [-0.45, 0.2]])
+
+    def loss(kp):
+        sol = jax.vmap(lambda q0: _run(clx.controllers.FSFB(kp=kp), "rodas5", t1=2.0, rtol=1e-10, q0=q0))(q0s)
+        assert sol.num_steps.shape == (2,)
+        return jnp.sum(sol.theta_tilde[:, -1] ** 2) + jnp.sum(sol.e[:, -1] ** 2)
+
+    g = float(jax.grad(loss)(jnp.asarray(20.0)))
+    d = 1e-3
+    fd = float((loss(jnp.asarray(20.0 + d)) - loss(jnp.asarray(20.0 - d))) / (2 * d))
+    assert np.isfinite(g) and abs(g) > 1e-6
+    np.testing.assert_allclose(g, fd, rtol=1e-4)
 
 
 @pytest.mark.slow  # reverse mode through the segmented solve: ~1 min to compile on a quiet 2-core machine

@@ -9,6 +9,7 @@ from typing import Annotated, Any, Literal
 import numpy as np
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, PlainSerializer, ValidationInfo
 
+from .._solver_choice import SOLVERS
 from .._stats import chernoff_sample_size
 from .sampled import Sampled, SampledGain, SampledInput, SampledParam, as_array, as_number, parse_sampled
 
@@ -109,7 +110,7 @@ class SamplingConfig(Strict):
 
 
 class SolverConfig(Strict):
-    method: Literal["auto", "tsit5", "kencarp5", "kencarp5_arm", "kencarp4", "etdrk4", "rodas5", "rodas5p"] = "auto"  # clx.SOLVERS
+    method: Literal[SOLVERS] = "auto"
     rtol: float = Field(1e-6, gt=0)
     atol: float = Field(1e-8, gt=0)
     max_steps: int = Field(100_000, gt=0)
