@@ -213,7 +213,9 @@ def test_stiff_cl_gains_run_to_t1():
 KN_CONDITIONS = dict(kn1=0.125, kn2=2.384)  # 10x the (kn01)/(kn02) bounds: configs/exp_thm1_conditions.yaml
 
 
-@pytest.mark.parametrize("gains", [dict(k_theta=10.0), dict(gamma=50.0), KN_CONDITIONS], ids=["k_theta", "Gamma", "k_n"])
+@pytest.mark.parametrize("gains", [pytest.param(dict(k_theta=10.0), marks=pytest.mark.slow),  # slow: the default run's time
+                                   pytest.param(dict(gamma=50.0), marks=pytest.mark.slow), KN_CONDITIONS],
+                         ids=["k_theta", "Gamma", "k_n"])
 def test_rodas5_runs_every_stiff_case_in_at_most_twice_the_default_steps(gains):
     """Issue 9's stiffness target, for each case: the CL gain, the adaptation gain (its coupling
     with the arm is outside the CL block) and the damping gains (the arm's velocity mode, 1e5 1/s
