@@ -16,7 +16,6 @@ from ._solver_choice import (
     closed_loop_arm_linear_part as closed_loop_arm_linear_part,
     closed_loop_linear_part as closed_loop_linear_part,
 )
-from ._rosenbrock import Rodas5 as Rodas5
 from ._solver import (
     ETDRK4 as ETDRK4,
     IMEXKenCarp as IMEXKenCarp,
@@ -25,6 +24,7 @@ from ._solver import (
     cl_operator as cl_operator,
     phi_functions as phi_functions,
 )
+from ._rosenbrock import Rodas5 as Rodas5
 from ._stack import (
     CLTerm as CLTerm,
     Refresh as Refresh,
