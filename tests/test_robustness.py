@@ -30,14 +30,16 @@ def summary(path) -> pd.DataFrame:
 
 
 @pytest.fixture(scope="module")
-def runs(tmp_path_factory):
+def report_runs(tmp_path_factory):
+    """The exact loop and a noisy one: what the report test needs (two programs, not three)."""
     root = tmp_path_factory.mktemp("robust")
-    out = dict(
-        exact=run(root / "exact", "n_samples=4", "chunk_size=4"),
-        zero=run(root / "zero", "n_samples=4", "chunk_size=4", ZERO),
-        noise4=run(root / "noise4", "n_samples=2", "chunk_size=4", NOISE),
-    )
-    return out
+    return dict(exact=run(root / "exact", "n_samples=4", "chunk_size=4"),
+                noise4=run(root / "noise4", "n_samples=2", "chunk_size=4", NOISE))
+
+
+@pytest.fixture(scope="module")
+def runs(report_runs, tmp_path_factory):
+    return dict(report_runs, zero=run(tmp_path_factory.mktemp("robust") / "zero", "n_samples=4", "chunk_size=4", ZERO))
 
 
 @pytest.fixture(scope="module")
@@ -149,7 +151,8 @@ def test_recovery_rule():
 # ---- the report's two sections on tiny folders --------------------------------------------------------
 
 
-def test_report_has_robustness_and_what_holds_sections(runs, tmp_path):
+def test_report_has_robustness_and_what_holds_sections(report_runs, tmp_path):
+    runs = report_runs
     (runs["exact"] / "clx_experiment.json").write_text(json.dumps(dict(experiment="rates", claim="thm1", label="tiny")))
     (runs["noise4"] / "clx_experiment.json").write_text(json.dumps(
         dict(experiment="robustness", variable="noise_rms", label="tiny noise")))

@@ -131,7 +131,7 @@ def _run(ctrl, solver, t1=6.0, rtol=1e-10, q0=(0.4, -0.3), **kw):
                         solver=solver, rtol=rtol, atol=rtol * 1e-2, **kw)
 
 
-@pytest.mark.parametrize("solver", ["kencarp5", "rodas5"])
+@pytest.mark.parametrize("solver", ["kencarp5", pytest.param("rodas5", marks=pytest.mark.slow)])  # slow: the default run's time
 @pytest.mark.parametrize(
     "name", ["FSFB", pytest.param("OFBGradient", marks=pytest.mark.slow), pytest.param("OFBComposite", marks=pytest.mark.slow),
              pytest.param("NoCL", marks=pytest.mark.slow),
@@ -184,7 +184,8 @@ def test_a_law_without_structure_runs_on_the_explicit_path_and_on_rodas5():
 
 
 @pytest.mark.parametrize(
-    "name, expected", [("FSFB", "kencarp5"), ("NoCL", "tsit5"), ("PDOnly", "tsit5"), ("SlotineLi_k0", "tsit5")]
+    "name, expected", [("FSFB", "kencarp5"), pytest.param("NoCL", "tsit5", marks=pytest.mark.slow), ("PDOnly", "tsit5"),
+                       pytest.param("SlotineLi_k0", "tsit5", marks=pytest.mark.slow)]  # slow: the default run's time
 )
 def test_the_default_solver_is_kencarp5_where_the_law_exposes_its_cl_block_else_tsit5(name, expected):
     """The default (``"auto"``) run is the named solver's run, step for step; a law without
@@ -213,9 +214,8 @@ def test_stiff_cl_gains_run_to_t1():
 KN_CONDITIONS = dict(kn1=0.125, kn2=2.384)  # 10x the (kn01)/(kn02) bounds: configs/exp_thm1_conditions.yaml
 
 
-@pytest.mark.parametrize("gains", [pytest.param(dict(k_theta=10.0), marks=pytest.mark.slow),  # slow: the default run's time
-                                   pytest.param(dict(gamma=50.0), marks=pytest.mark.slow), KN_CONDITIONS],
-                         ids=["k_theta", "Gamma", "k_n"])
+@pytest.mark.slow  # ~10-20 s each: the default run stays under 10 minutes on 2 cores (.ci/run runs it)
+@pytest.mark.parametrize("gains", [dict(k_theta=10.0), dict(gamma=50.0), KN_CONDITIONS], ids=["k_theta", "Gamma", "k_n"])
 def test_rodas5_runs_every_stiff_case_in_at_most_twice_the_default_steps(gains):
     """Issue 9's stiffness target, for each case: the CL gain, the adaptation gain (its coupling
     with the arm is outside the CL block) and the damping gains (the arm's velocity mode, 1e5 1/s
@@ -249,8 +249,8 @@ def test_rodas5_rejects_a_step_whose_unpivoted_elimination_breaks_down():
 # the second with (q, dq) but not tau_f.
 STALLED_DRAWS = [
     pytest.param((3.034992, 0.185579, 0.230677, 4.256488, 1.266957), (-0.472332, -0.179717), marks=pytest.mark.slow),
-    ((3.518002, 0.195848, 0.228833, 5.983894, 1.122278), (-0.157746, -0.411773)),
-]
+    pytest.param((3.518002, 0.195848, 0.228833, 5.983894, 1.122278), (-0.157746, -0.411773), marks=pytest.mark.slow),
+]  # both slow since the config moved to rodas5: the default run stays under 10 minutes
 
 
 @pytest.mark.parametrize("theta, q0", STALLED_DRAWS)

@@ -74,6 +74,7 @@ def test_sigma_zero_equals_no_cl_sample_for_sample(sigma_batch):
     _assert_same_runs(no_cl, user)
 
 
+@pytest.mark.slow  # ~30-40 s: the default run stays under 10 minutes on 2 cores (.ci/run runs it)
 def test_sigma_sweep_vmap_equals_single_runs(sigma_batch, sigma_single):
     q0s = jnp.repeat(Q0S[:1], 3, axis=0)
     batch = sigma_batch(q0s, SIGMAS)
