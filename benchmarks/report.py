@@ -124,23 +124,18 @@ def solver_target_rows(res: dict, best4096: dict | None) -> list[str]:
                      f"{fewest['steps_median']:,.0f} at {fewest['max_abs_error']:.2g}) | "
                      f"{'yes' if best['steps_median'] <= STEPS_TARGET else 'no'} |")
         stiff_cases = [case for case in STIFF_CASES if case != "default"]
-        by_solver = {}  # solver -> (worst ratio, cells) over its own default-gain steps, where it ran every case
+        # kencarp5 (the default) does not run the k_n case: kencarp5_arm stands in for it there
+        stand_ins = {"kencarp5": "kencarp5_arm"}
+        by_solver = {}  # solver -> (worst ratio, cells) over its own default-gain steps, where every case ran
         for solver in dict.fromkeys(r["solver"] for r in sv["rows"]):
             d = rows.get((solver, "default"))
-            if d is None or any((solver, case) not in rows for case in stiff_cases):
+            cases = {case: rows.get((solver, case)) or rows.get((stand_ins.get(solver), case)) for case in stiff_cases}
+            if d is None or None in cases.values():
                 continue
-            ratios = {case: rows[(solver, case)]["steps_median"] / d["steps_median"] for case in stiff_cases}
-            by_solver[solver] = (max(ratios.values()), "; ".join(f"{case} {g:.2f}x" for case, g in ratios.items()))
-        d = rows.get(("kencarp5", "default"))
-        if d:  # the default solver, with kencarp5_arm standing in where kencarp5 does not run
-            cells, worst = [], 0.0
-            for case in stiff_cases:
-                r = rows.get(("kencarp5", case)) or rows.get(("kencarp5_arm", case))
-                if r is not None:
-                    g = r["steps_median"] / d["steps_median"]
-                    worst = max(worst, g)
-                    cells.append(f"{case} {g:.2f}x" + ("" if r["solver"] == "kencarp5" else f" ({r['solver']})"))
-            by_solver.setdefault("kencarp5", (worst, "; ".join(cells)))
+            ratios = {case: r["steps_median"] / d["steps_median"] for case, r in cases.items()}
+            by_solver[solver] = (max(ratios.values()), "; ".join(
+                f"{case} {g:.2f}x" + ("" if cases[case]["solver"] == solver else f" ({cases[case]['solver']})")
+                for case, g in ratios.items()))
         if by_solver:
             least = min(by_solver, key=lambda k: by_solver[k][0])
             others = [f"{k}: {c}" for k, (_, c) in by_solver.items() if k != least]
