@@ -16,6 +16,10 @@ within +-20 % of nominal, theta_hat0 = 0 (configs/default.yaml's sampling). Comp
   the same batch sharded over all host devices (clx.experiments.shard_batch);
 - fixed-step RK4 fused into ``lax.scan`` at matched final accuracy (benchmarks/ceiling.py).
 
+After each section the run writes ``results.partial.json`` (removed when it ends), so a run stopped
+midway (a GPU call's time limit, ``benchmarks/gpu.sh``) still has its figures; ``--report-only``
+reports them. The host-CPU peers run first: they are the ratios' denominators.
+
 Modules: ``config`` (the config and its runs), ``measure`` (each measurement), ``machine`` (the
 machine record, the memory sampler, the timer), ``report`` (RESULTS.md, scaling.png); this one
 holds the full run, the 10^6 job and the command line.
@@ -86,14 +90,26 @@ def full(args) -> dict:
                      command=" ".join(["python -m benchmarks.bench"] + sys.argv[1:]), default_solver=clx.DEFAULT_SOLVER)
     t_all = time.perf_counter()
 
+    partial = out_dir / "results.partial.json"
+
+    def checkpoint():  # what a run stopped midway (a device call's time limit) still leaves
+        partial.write_text(json.dumps(dict(res, total_wall_s=time.perf_counter() - t_all, partial=True), indent=2,
+                                      default=float))
+
     say(f"scipy solve_ivp loop: {args.scipy_runs} runs")
     sc = bench_scipy(x, args.scipy_runs)
     res["scipy"] = {k: v for k, v in sc.items() if k != "finals"}
     say(f"  {sc['per_run_s']:.2f} s per run")
 
+    # the host-CPU peers first: their figures are the ratios' denominators
+    say(f"scipy peers with a numba-compiled RHS, one process per core, {args.peer_runs} runs each")
+    res["peers"] = bench_peers(x, args.peer_runs)
+    checkpoint()
+
     say(f"python loop over jitted clx.simulate: {args.loop_runs} runs")
     res["python_loop"] = bench_python_loop(x, args.loop_runs, dev0)
     say(f"  {res['python_loop']['per_run_s'] * 1e3:.1f} ms per run")
+    checkpoint()
 
     res["vmap"] = []
     for controller in CONTROLLERS:
@@ -108,6 +124,7 @@ def full(args) -> dict:
             res["vmap"].append(r)
             say(f"  compile {r['compile_s']:.1f} s, {r['wall_s']:.2f} s warm, {r['runs_per_s']:.1f} runs/s, "
                 f"{r['steps_mean']:.0f} steps/run, peak RSS {r['peak_rss_mib']:.0f} MiB")
+            checkpoint()
 
     res["sharded"] = []
     if len(jax.devices()) > 1:
@@ -117,9 +134,13 @@ def full(args) -> dict:
             r.pop("out")
             res["sharded"].append(r)
             say(f"  compile {r['compile_s']:.1f} s, {r['wall_s']:.2f} s warm, {r['runs_per_s']:.1f} runs/s")
+            checkpoint()
 
-    say(f"solvers: steps, accuracy and stiff cases ({args.acc_runs} runs); {args.alt_solvers} rows at N = {args.alt_sizes}")
-    res["solvers"] = bench_solvers(x, args.acc_runs, dev0, quick=args.quick)
+    if not args.no_solvers:
+        say(f"solvers: steps, accuracy and stiff cases ({args.acc_runs} runs)")
+        res["solvers"] = bench_solvers(x, args.acc_runs, dev0, quick=args.quick)
+        checkpoint()
+    say(f"{args.alt_solvers} rows at N = {args.alt_sizes}")
     res["vmap_alt"] = []
     for solver in [v for v in args.alt_solvers.split(",") if v]:
         for n in [int(v) for v in args.alt_sizes.split(",") if v]:
@@ -127,12 +148,11 @@ def full(args) -> dict:
             r.pop("out")
             res["vmap_alt"].append(r)
             say(f"  {solver} N = {n}: {r['runs_per_s']:.1f} runs/s, {r['steps_mean']:.0f} steps/run")
+            checkpoint()
 
-    say(f"scipy peers with a numba-compiled RHS, one process per core, {args.peer_runs} runs each")
-    res["peers"] = bench_peers(x, args.peer_runs)
-
-    say("RK4 fused-scan ceiling at matched accuracy")
-    res["ceiling"] = bench_ceiling(x, args.ceiling_n, dev0, args.acc_runs, None)
+    say("RK4 fused-scan ceiling " + ("at matched accuracy" if args.ceiling_h is None else f"at h = {args.ceiling_h}"))
+    res["ceiling"] = bench_ceiling(x, args.ceiling_n, dev0, args.acc_runs, None, h=args.ceiling_h)
+    checkpoint()
     c = res["ceiling"]
     say(f"  h = {c['h']} ({c['steps']} steps): {c['runs_per_s']:.1f} runs/s")
 
@@ -151,6 +171,7 @@ def full(args) -> dict:
     (out_dir / "results.json").write_text(json.dumps(res, indent=2, default=float))
     plot(res, out_dir / "scaling.png")
     (out_dir / "RESULTS.md").write_text(report(res))
+    partial.unlink(missing_ok=True)
     say(f"wrote {out_dir / 'RESULTS.md'}, results.json, scaling.png in {res['total_wall_s']:.0f} s")
     return res
 
@@ -197,6 +218,8 @@ def million(args) -> dict:
         old.setdefault("runs", []).append(r)
         path.write_text(json.dumps(old, indent=2, default=float))
     print(json.dumps(r, indent=2, default=float))
+    if args.json_out:
+        pathlib.Path(args.json_out).write_text(json.dumps(r, indent=2, default=float))
     return r
 
 
@@ -204,7 +227,8 @@ def million(args) -> dict:
 
 
 def main(argv=None):
-    p = argparse.ArgumentParser(prog="python -m benchmarks.bench", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="python -m benchmarks.bench", description=__doc__.split("\n\n")[0],
+                                allow_abbrev=False)  # the million subcommand's --n is no abbreviation
     sub = p.add_subparsers(dest="cmd")
     p.add_argument("--out", default=str(HERE), help="folder for RESULTS.md, results.json, scaling.png")
     p.add_argument("--sizes", default="1,16,256,4096,16384", help="FSFB batch sizes (one device)")
@@ -216,6 +240,10 @@ def main(argv=None):
     p.add_argument("--acc-runs", type=int, default=8, help="runs for the accuracy match of the RK4 ceiling")
     p.add_argument("--probe-n", type=int, default=4096, help="batch size of the compile-cache probe")
     p.add_argument("--no-probe", action="store_true")
+    p.add_argument("--no-solvers", action="store_true", help="skip the solver section (steps, errors, stiff cases: "
+                   "they do not depend on the machine)")
+    p.add_argument("--ceiling-h", type=float, default=None, help="the RK4 ceiling's step, given instead of searched "
+                   "for (the search compiles one program per step tried)")
     p.add_argument("--alt-solvers", default="tsit5,rodas5", help="solvers of the extra FSFB rows, comma-separated "
                    "(clx.SOLVERS; the default rows use clx's default, \"auto\": kencarp5 for FSFB)")
     p.add_argument("--alt-sizes", default="256,4096", help="FSFB batch sizes also run with each --alt-solvers entry")
@@ -234,6 +262,7 @@ def main(argv=None):
     pm.add_argument("--extrapolate-to", type=int, default=None)
     pm.add_argument("--write", action="store_true", help="append the figures to benchmarks/million.json")
     pm.add_argument("--set", action="append", help="extra config override KEY=VALUE")
+    pm.add_argument("--json-out", default=None, help="also write the figures to this file")
     args = p.parse_args(argv)
     if args.cmd == "compile-probe":
         print(json.dumps(compile_probe(args.n, args.cache)))
@@ -242,7 +271,10 @@ def main(argv=None):
         million(args)
         return
     if args.report_only:
-        res = json.loads((pathlib.Path(args.out) / "results.json").read_text())
+        path = pathlib.Path(args.out) / "results.json"
+        if not path.exists() and (pathlib.Path(args.out) / "results.partial.json").exists():
+            path = pathlib.Path(args.out) / "results.partial.json"  # a run stopped midway
+        res = json.loads(path.read_text())
         million_file = pathlib.Path(args.out) / "million.json"
         if million_file.exists():
             res["million"] = json.loads(million_file.read_text())

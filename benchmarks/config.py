@@ -36,7 +36,7 @@ def setup(controller: str = "FSFB"):
 
 
 def one_run_fn(controller: str = "FSFB", *, rtol=RTOL, atol=ATOL, max_steps=100_000, full_state=False, solver=None,
-               gains=None):
+               gains=None, t1=T1):
     """``(q0, theta) -> final state summary`` of one clx run (traceable). ``solver``: a name in
     ``clx.SOLVERS`` (``None``: clx's default); ``gains``: FSFB-style overrides (stiff cases)."""
     import jax.numpy as jnp
@@ -49,7 +49,7 @@ def one_run_fn(controller: str = "FSFB", *, rtol=RTOL, atol=ATOL, max_steps=100_
 
     def run(q0, theta):
         system = clx.systems.TwoLinkPlanar(theta=theta)
-        sol = clx.simulate(system, ctrl, traj, stack, q0=q0, theta_hat0=jnp.zeros(5), t1=T1, n_save=2,
+        sol = clx.simulate(system, ctrl, traj, stack, q0=q0, theta_hat0=jnp.zeros(5), t1=t1, n_save=2,
                            rtol=rtol, atol=atol, max_steps=max_steps, solver=solver)
         out = dict(q=sol.q[-1], dq=sol.dq[-1], theta_hat=sol.theta_hat[-1], status=sol.status, num_steps=sol.num_steps)
         if full_state:

@@ -89,8 +89,9 @@ def bench_sharded(controller: str, x: dict, n: int, repeats: int) -> dict:
                 steps_mean=float(np.mean(np.asarray(out["num_steps"]))), peak_rss_mib=mem.peak_mib, out=out)
 
 
-def bench_ceiling(x: dict, n: int, device, n_acc: int, clx_finals: np.ndarray | None) -> dict:
-    """RK4 step chosen so that its final error vs a tight reference matches clx's (rtol 1e-6)."""
+def bench_ceiling(x: dict, n: int, device, n_acc: int, clx_finals: np.ndarray | None, h: float | None = None) -> dict:
+    """RK4 step chosen so that its final error vs a tight reference matches clx's (rtol 1e-6): the
+    largest in a list that does, or ``h`` as given (its error is still measured and reported)."""
     import jax
     import jax.numpy as jnp
 
@@ -114,7 +115,10 @@ def bench_ceiling(x: dict, n: int, device, n_acc: int, clx_finals: np.ndarray | 
 
     tried = []
     chosen = None
-    for h in (0.004, 0.0035, 0.003, 0.0025, 0.002, 0.0016, 0.00125, 0.001, 0.0008, 0.0006, 0.0004, 0.0003):
+    steps = (h,) if h is not None else (0.004, 0.0035, 0.003, 0.0025, 0.002, 0.0016, 0.00125, 0.001, 0.0008, 0.0006,
+                                        0.0004, 0.0003)
+    given = h is not None
+    for h in steps:
         err = float(np.max(np.abs(state_vector(rk4_batch(h)(xa)) - ref)))
         err = err if np.isfinite(err) else float("inf")
         tried.append(dict(h=h, steps=num_steps(stack, T1, h), max_abs_error=err))
@@ -132,7 +136,8 @@ def bench_ceiling(x: dict, n: int, device, n_acc: int, clx_finals: np.ndarray | 
     wall, _ = timed(compiled, xs)
     return dict(n=n, h=chosen, steps=num_steps(stack, T1, chosen), clx_max_abs_error=clx_err,
                 rk4_max_abs_error=next(t["max_abs_error"] for t in tried if t["h"] == chosen), tried=tried,
-                compile_s=compile_s, wall_s=wall, runs_per_s=n / wall, per_run_ms=1e3 * wall / n, n_acc=n_acc)
+                compile_s=compile_s, wall_s=wall, runs_per_s=n / wall, per_run_ms=1e3 * wall / n, n_acc=n_acc,
+                h_given=given)
 
 
 STIFF_CASES = {"default": {}, "k_theta = 10": {"k_theta": 10.0}, "Gamma x 10": {"gamma": 50.0},

@@ -29,7 +29,7 @@ def plot(res: dict, path: pathlib.Path) -> None:
     fig, ax = plt.subplots(figsize=(7.5, 5))
     markers = dict(FSFB="o", OFBGradient="s", OFBComposite="^")
     for controller in CONTROLLERS:
-        rows = [r for r in res["vmap"] if r["controller"] == controller]
+        rows = [r for r in res.get("vmap", []) if r["controller"] == controller]
         if rows:
             ax.loglog([r["n"] for r in rows], [r["per_run_ms"] for r in rows], marker=markers[controller],
                       label=f"clx vmap, {controller} (1 device)")
@@ -38,13 +38,18 @@ def plot(res: dict, path: pathlib.Path) -> None:
         ax.loglog([r["n"] for r in rows], [r["per_run_ms"] for r in rows], marker="D", ls="--",
                   label=f"clx vmap, FSFB, sharded over {rows[0]['devices']} devices")
     ax.axhline(1e3 * res["scipy"]["per_run_s"], color="k", ls=":", label="scipy solve_ivp loop (FSFB)")
-    ax.axhline(1e3 * res["python_loop"]["per_run_s"], color="gray", ls="-.", label="Python loop of jitted clx.simulate")
-    c = res["ceiling"]
-    ax.scatter([c["n"]], [c["per_run_ms"]], marker="*", s=160, color="crimson", zorder=5,
-               label=f"RK4 fused scan ceiling (h = {c['h']}), FSFB")
+    if res.get("python_loop"):
+        ax.axhline(1e3 * res["python_loop"]["per_run_s"], color="gray", ls="-.",
+                   label="Python loop of jitted clx.simulate")
+    c = res.get("ceiling")
+    if c:
+        ax.scatter([c["n"]], [c["per_run_ms"]], marker="*", s=160, color="crimson", zorder=5,
+                   label=f"RK4 fused scan ceiling (h = {c['h']}), FSFB")
     ax.set_xlabel("batch size N (runs per call)")
     ax.set_ylabel("wall time per run (ms)")
-    ax.set_title(f"Per-run cost, t1 = {T1:g} s, rtol 1e-6\n{res['machine']['cpu']}, {res['machine']['cores']} cores")
+    m = res["machine"]
+    where = f"{m['device_kind']} ({m['backend']}); host " if m.get("backend") not in (None, "cpu") else ""
+    ax.set_title(f"Per-run cost, t1 = {T1:g} s, rtol 1e-6\n{where}{m['cpu']}, {m['cores']} cores")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
@@ -77,7 +82,7 @@ def report_solvers(res: dict, sc: float) -> list[str]:
                  "CL block implicit stall at max_steps: benchmarks/notes.md.)\n")
     rows = res.get("vmap_alt") or []
     if rows:
-        default = {r["n"]: r for r in res["vmap"] if r["controller"] == "FSFB"}
+        default = {r["n"]: r for r in res.get("vmap", []) if r["controller"] == "FSFB"}
         L.append("Other solvers against the default solver (FSFB), same run, 1 device (ratio = solver / default):\n")
         L.append("| solver | N | runs/s | default runs/s | ratio | steps | default steps |")
         L.append("|---|---:|---:|---:|---:|---:|---:|")
@@ -95,15 +100,16 @@ def report_solvers(res: dict, sc: float) -> list[str]:
         else:
             best = max((v["runs_per_s"] for k, v in peers.items() if isinstance(v, dict)), default=None)
             clx_best = max([r["runs_per_s"] for r in res.get("sharded", [])] +
-                           [r["runs_per_s"] for r in res["vmap"] if r["controller"] == "FSFB"])
+                           [r["runs_per_s"] for r in res.get("vmap", []) if r["controller"] == "FSFB"], default=None)
             L.append("| peer | processes | runs/s (all cores) | ms per run per core | steps/run | x scipy loop |")
             L.append("|---|---:|---:|---:|---:|---:|")
             for k, v in peers.items():
                 if isinstance(v, dict):
                     L.append(f"| numba RHS + {k} | {v['processes']} | {_fmt(v['runs_per_s'])} | "
                              f"{_fmt(1e3 * v['per_run_s_one_core'])} | {v['steps_mean'] or 0:.0f} | {_fmt(v['runs_per_s'] / sc)} |")
-            L.append(f"\nnumbalsoda: {peers['numbalsoda']}. Best clx row of this run: {_fmt(clx_best)} runs/s, "
-                     f"{clx_best / best:.1f}x the best peer.\n")
+            versus = (f" Best clx row of this run: {_fmt(clx_best)} runs/s, {clx_best / best:.1f}x the best peer."
+                      if clx_best and best else "")
+            L.append(f"\nnumbalsoda: {peers['numbalsoda']}.{versus}\n")
     return L
 
 
@@ -154,12 +160,15 @@ def solver_target_rows(res: dict, best4096: dict | None) -> list[str]:
 def report(res: dict) -> str:
     m = res["machine"]
     sc = res["scipy"]["runs_per_s"]
-    vm = {(r["controller"], r["n"]): r for r in res["vmap"]}
+    vm = {(r["controller"], r["n"]): r for r in res.get("vmap", [])}
     sh = {r["n"]: r for r in res.get("sharded", [])}
-    c = res["ceiling"]
+    c = res.get("ceiling")
     L = []
     L.append("# clx benchmarks\n")
     L.append(f"Produced by `{res['command']}` (see `benchmarks/bench.py`; `clx bench` runs the same).\n")
+    if res.get("partial"):
+        L.append("**Partial:** the run stopped before its end (a time limit); these are the sections it finished, "
+                 "from `results.partial.json`.\n")
     L.append(f"- Machine: {m['cpu']}, {m['cores']} cores, {m['memory_gib']:.0f} GiB; {m['platform']}")
     L.append(f"- Date: {m['date']}; load average at start {tuple(round(v, 1) for v in m['load_average'] or ())}")
     L.append(f"- jax {m['versions']['jax']}, jaxlib {m['versions']['jaxlib']}, diffrax {m['versions']['diffrax']}, "
@@ -179,10 +188,11 @@ def report(res: dict) -> str:
     L.append("|---|---:|---:|---:|---:|---:|---:|")
     L.append(f"| scipy `solve_ivp` loop (RK45), {res['scipy']['n_runs']} runs, extrapolated | 1 | {_fmt(sc, 3)} | "
              f"{_fmt(1e3 * res['scipy']['per_run_s'])} | 1 | {res['scipy']['steps_mean']:.0f} | - |")
-    pl = res["python_loop"]
-    L.append(f"| Python loop over jitted `clx.simulate`, {pl['n_runs']} runs | 1 | {_fmt(pl['runs_per_s'], 2)} | "
-             f"{_fmt(1e3 * pl['per_run_s'])} | {_fmt(pl['runs_per_s'] / sc)} | {pl['steps_mean']:.0f} | "
-             f"{_fmt(pl['first_call_s'])} (first call) |")
+    pl = res.get("python_loop")
+    if pl:
+        L.append(f"| Python loop over jitted `clx.simulate`, {pl['n_runs']} runs | 1 | {_fmt(pl['runs_per_s'], 2)} | "
+                 f"{_fmt(1e3 * pl['per_run_s'])} | {_fmt(pl['runs_per_s'] / sc)} | {pl['steps_mean']:.0f} | "
+                 f"{_fmt(pl['first_call_s'])} (first call) |")
     for (ctrl, n), r in sorted(vm.items(), key=lambda kv: (CONTROLLERS.index(kv[0][0]), kv[0][1])):
         if ctrl != "FSFB":
             continue
@@ -192,16 +202,22 @@ def report(res: dict) -> str:
         L.append(f"| clx `vmap`, sharded over {r['devices']} devices | {n} | {_fmt(r['runs_per_s'])} | "
                  f"{_fmt(r['per_run_ms'], 2)} | {_fmt(r['runs_per_s'] / sc, 0)} | {r['steps_mean']:.0f} | "
                  f"{_fmt(r['compile_s'])} |")
-    L.append(f"| fixed-step RK4 fused `lax.scan` (ceiling), h = {c['h']} | {c['n']} | {_fmt(c['runs_per_s'])} | "
-             f"{_fmt(c['per_run_ms'], 2)} | {_fmt(c['runs_per_s'] / sc, 0)} | {c['steps']} | {_fmt(c['compile_s'])} |")
+    if c:
+        L.append(f"| fixed-step RK4 fused `lax.scan` (ceiling), h = {c['h']} | {c['n']} | {_fmt(c['runs_per_s'])} | "
+                 f"{_fmt(c['per_run_ms'], 2)} | {_fmt(c['runs_per_s'] / sc, 0)} | {c['steps']} | {_fmt(c['compile_s'])} |")
     if "agreement" in res:
         a = res["agreement"]
         L.append(f"\nscipy and clx agree: max |difference| of the final (q, q', theta_hat) over the {a['runs']} "
                  f"scipy runs = {a['max_abs_diff_final_state']:.1e}.")
-    L.append(f"\nRK4 step: the largest h in the tried list whose max final-state error over {c['n_acc']} runs, "
-             f"against clx at rtol 1e-12, is at most clx's at rtol 1e-6 ({c['clx_max_abs_error']:.2e}); "
-             f"RK4's at h = {c['h']}: {c['rk4_max_abs_error']:.2e}. Tried: "
-             + ", ".join(f"h = {t['h']}: {t['max_abs_error']:.1e}" for t in c["tried"]) + ".\n")
+    if c and c.get("h_given"):
+        L.append(f"\nRK4 step: h = {c['h']} as given (`--ceiling-h`, not searched); its max final-state error over "
+                 f"{c['n_acc']} runs against clx at rtol 1e-12: {c['rk4_max_abs_error']:.2e}, clx's at rtol 1e-6: "
+                 f"{c['clx_max_abs_error']:.2e}.\n")
+    elif c:
+        L.append(f"\nRK4 step: the largest h in the tried list whose max final-state error over {c['n_acc']} runs, "
+                 f"against clx at rtol 1e-12, is at most clx's at rtol 1e-6 ({c['clx_max_abs_error']:.2e}); "
+                 f"RK4's at h = {c['h']}: {c['rk4_max_abs_error']:.2e}. Tried: "
+                 + ", ".join(f"h = {t['h']}: {t['max_abs_error']:.1e}" for t in c["tried"]) + ".\n")
 
     L.extend(report_solvers(res, sc))
     L.append("## All three controllers (clx vmap, 1 device, warm)\n")
@@ -219,7 +235,8 @@ def report(res: dict) -> str:
     if best4096:
         ratio = best4096["runs_per_s"] / sc
         L.append(f"| >= {SCIPY_RATIO_TARGET:g}x scipy loop at N = 4096 (warm) | {ratio:,.0f}x ({best4096['devices']} device(s)); "
-                 f"1 device: {vm[('FSFB', 4096)]['runs_per_s'] / sc:,.0f}x | {'yes' if ratio >= SCIPY_RATIO_TARGET else 'no'} |")
+                 + (f"1 device: {vm[('FSFB', 4096)]['runs_per_s'] / sc:,.0f}x" if ("FSFB", 4096) in vm else "")
+                 + f" | {'yes' if ratio >= SCIPY_RATIO_TARGET else 'no'} |")
     L.extend(solver_target_rows(res, best4096))
     for label, rows in (("1 device", vm), ("sharded", {("FSFB", k): v for k, v in sh.items()})):
         a, b = rows.get(("FSFB", 4096)), rows.get(("FSFB", 16384))
@@ -228,7 +245,7 @@ def report(res: dict) -> str:
             L.append(f"| per-run cost N = 16384 within {GROWTH_RATIO_TARGET:g}x of N = 4096 ({label}) | {g:.2f}x "
                      f"(peak RSS {a['peak_rss_mib']:.0f} -> {b['peak_rss_mib']:.0f} MiB) | "
                      f"{'yes' if g <= GROWTH_RATIO_TARGET else 'no'} |")
-    ref = vm.get(("FSFB", c["n"]))
+    ref = vm.get(("FSFB", c["n"])) if c else None
     if ref:
         g = c["runs_per_s"] / ref["runs_per_s"]
         L.append(f"| within {CEILING_RATIO_TARGET:g}x of the fixed-step fused ceiling (same N = {c['n']}, 1 device) | "

@@ -1,0 +1,121 @@
+"""Before the GPU benchmark: which packages this interpreter imports, and whether clx on the
+accelerator agrees with clx on the host CPU.
+
+    python -m benchmarks.gpu_check --out DIR [--allow-cpu] [--n 32] [--t1 5]
+
+Runs the benchmark's FSFB batch (``--n`` runs, ``--t1`` seconds, rtol 1e-6) with the default
+solver and with ``rodas5``, once on device 0 and once on the host CPU, and compares the final
+(q, q', theta_hat). Writes ``DIR/check.json``; exits 1 when the accelerator is not a GPU (unless
+``--allow-cpu``), float64 is off, a run is not ``ok``, or the two disagree by more than
+``AGREEMENT_TOL``. ``benchmarks/gpu.sh`` runs it first, so that a wrong package set costs
+seconds of device time, not the whole call.
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("JAX_ENABLE_X64", "1")
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import pathlib  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+# The solver's own final error at rtol 1e-6 is 2e-7 to 5e-7 (benchmarks/RESULTS.md); the two
+# devices round differently, which can flip a step's acceptance and move the result by about
+# that much. A float32 fallback or a wrong kernel moves it by 1e-3 or more.
+AGREEMENT_TOL = 1e-5
+SOLVERS_CHECKED = ("auto", "rodas5")
+PACKAGES = ("jax", "jaxlib", "diffrax", "equinox", "lineax", "optimistix", "jaxtyping", "pydantic", "numpy", "scipy",
+            "numba")
+
+
+def package_record() -> dict:
+    """Version and import location of each package clx's benchmark needs (None: missing)."""
+    import importlib
+    from importlib import metadata
+
+    out = {}
+    for name in PACKAGES:
+        try:
+            mod = importlib.import_module(name)
+        except ImportError as err:
+            out[name] = dict(version=None, error=str(err))
+            continue
+        try:
+            version = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            version = getattr(mod, "__version__", None)
+        out[name] = dict(version=version, path=str(pathlib.Path(mod.__file__).parent))
+    return out
+
+
+def final_states(solver: str, x: dict, device, t1: float) -> tuple[np.ndarray, np.ndarray]:
+    import jax
+
+    from benchmarks.config import one_run_fn, state_vector
+
+    fn = jax.jit(jax.vmap(one_run_fn("FSFB", solver=solver, t1=t1)))
+    xs = {k: jax.device_put(v, device) for k, v in x.items()}
+    out = jax.block_until_ready(fn(xs["q0"], xs["theta"]))
+    return state_vector(out), np.asarray(out["status"])
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m benchmarks.gpu_check", description=__doc__.split("\n\n")[0])
+    p.add_argument("--out", required=True)
+    p.add_argument("--n", type=int, default=32)
+    p.add_argument("--t1", type=float, default=5.0)
+    p.add_argument("--allow-cpu", action="store_true", help="accept a CPU as device 0 (to test this script)")
+    args = p.parse_args(argv)
+    out_dir = pathlib.Path(args.out)
+    out_dir.mkdir(parents=True, exist_ok=True)
+
+    record = dict(packages=package_record(), python=sys.version.split()[0], ok=False, problems=[])
+    problems = record["problems"]
+    missing = [k for k, v in record["packages"].items() if v["version"] is None and k != "numba"]
+    if missing:
+        problems.append(f"missing packages: {missing}")
+    else:
+        import jax
+
+        import clx  # noqa: F401 (the import itself is checked)
+        from benchmarks.config import inputs
+
+        dev0, host = jax.devices()[0], jax.devices("cpu")[0]
+        record.update(backend=jax.default_backend(), device=str(dev0), device_kind=dev0.device_kind,
+                      x64=bool(jax.config.read("jax_enable_x64")), clx_path=str(pathlib.Path(clx.__file__).parent))
+        if dev0.platform != "gpu" and not args.allow_cpu:
+            problems.append(f"device 0 is {dev0.platform}, not a GPU")
+        if not record["x64"]:
+            problems.append("float64 is off")
+        x = inputs(args.n)
+        record["solvers"] = {}
+        for solver in SOLVERS_CHECKED:
+            t0 = time.perf_counter()
+            on_dev, status_dev = final_states(solver, x, dev0, args.t1)
+            t_dev = time.perf_counter() - t0
+            on_host, status_host = final_states(solver, x, host, args.t1)
+            diff = float(np.max(np.abs(on_dev - on_host)))
+            all_ok = bool((status_dev == clx.Status.OK).all() and (status_host == clx.Status.OK).all())
+            record["solvers"][solver] = dict(max_abs_diff=diff, all_ok=all_ok, device_compile_and_run_s=t_dev)
+            print(f"gpu_check: {solver}: max |device - host| = {diff:.2e} over {args.n} runs to t1 = {args.t1:g} s "
+                  f"({t_dev:.1f} s on {dev0.device_kind}, compile included)", flush=True)
+            if not diff <= AGREEMENT_TOL:
+                problems.append(f"{solver}: device and host disagree by {diff:.2e} > {AGREEMENT_TOL:g}")
+            if not record["solvers"][solver]["all_ok"]:
+                problems.append(f"{solver}: a run's status is not ok")
+    record["ok"] = not problems
+    (out_dir / "check.json").write_text(json.dumps(record, indent=2))
+    for k, v in record["packages"].items():
+        print(f"gpu_check: {k} {v['version']} ({v.get('path', v.get('error'))})")
+    print("gpu_check: " + ("ok" if record["ok"] else "FAILED: " + "; ".join(problems)), flush=True)
+    return 0 if record["ok"] else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
