@@ -11,6 +11,7 @@ import time
 import click
 import jax.numpy as jnp
 import numpy as np
+import yaml
 from tabulate import tabulate
 
 from ._bench_cli import bench_command
@@ -22,6 +23,7 @@ from ._experiment.sections import StackConfig
 from ._experiment.store import read_summary
 from ._metrics import run_metrics, theorem_constant
 from ._registry import CONTROLLERS, DEFAULT_TRAJECTORY, TRAJECTORIES, make_system
+from ._solver_choice import max_steps_advice
 from ._report import report_command
 from ._simulate import STATUS_NAMES, simulate
 from ._stack import Stack
@@ -116,7 +118,13 @@ def print_summary(out: pathlib.Path) -> None:
     rows = fraction_rows(manifest)
     click.echo(tabulate(rows[:-1], headers=["status", "samples", "fraction", "95% CI"]))
     _, k, fraction, ci = rows[-1]
-    click.echo(f"\nsuccess: {k} of {sum(manifest['counts_by_status'].values())} samples ({fraction}, 95% CI {ci})")
+    n = sum(manifest["counts_by_status"].values())
+    click.echo(f"\nsuccess: {k} of {n} samples ({fraction}, 95% CI {ci})")
+    stalled = manifest["counts_by_status"].get("max_steps", 0)
+    if stalled:
+        solver = yaml.safe_load((out / "config.yaml").read_text())["solver"]
+        click.echo(f"\n{stalled} of {n} samples stopped at max_steps ({solver['max_steps']}) on solver "
+                   f"{solver['method']}: {max_steps_advice(solver['method'])}.")
     click.echo("")
     click.echo(tabulate(summary_rows(table), headers=["column", "median", "95%", "finite"]))
     rate = manifest.get("samples_per_s")

@@ -243,7 +243,8 @@ def batch_rates(batches, path: pathlib.Path, title: str) -> str:
         ax.axvline(0, color="k", lw=0.7)
     axes[3].axvline(math.log10(V.ZERO_TOL), color="g", lw=0.7, ls="--")
     axes[3].axvline(math.log10(V.FLOOR_TOL), color="r", lw=0.7, ls="--")
-    axes[0].legend(fontsize=7)
+    if axes[0].get_legend_handles_labels()[0]:  # none when no batch has an ok run
+        axes[0].legend(fontsize=7)
     fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110)

@@ -35,6 +35,7 @@ from ._report_text import (
     pct_interval,
     quantile_cell,
 )
+from ._solver_choice import max_steps_advice
 from ._stats import binomial_ci
 
 
@@ -54,11 +55,28 @@ def header(rep: Writer):
         dev = (m.get("device") or {}).get("jax_backend", "-")
         rt = m.get("all_chunks", {}).get("wall_s")
         rows.append([f"`{rep.rel(f.path)}`", f.experiment, f.label, f.controller, len(f.df), f.config.get("seed"),
-                     fmt(f.t1), dev, fmt(rt, ".0f"), (m.get("git_commit") or "-")[:8]])
+                     fmt(f.t1), (f.config.get("solver") or {}).get("method", "-"), dev, fmt(rt, ".0f"),
+                     (m.get("git_commit") or "-")[:8]])
     rep.w("## Results folders", "", md_table(["folder", "experiment", "label", "controller", "runs", "seed", "t1 (s)",
-                                              "backend", "run s", "commit"], rows), "")
+                                              "solver", "backend", "run s", "commit"], rows), "")
+    stalled_runs(rep)
     user_laws(rep)
     rep.summary_at = len(rep.lines)
+
+
+def stalled_runs(rep: Writer):
+    """One line per folder whose runs stopped at the step limit: how many, on which solver, and
+    what to try (``max_steps_advice``)."""
+    lines = []
+    for f in rep.folders:
+        stalled = f.manifest.get("counts_by_status", {}).get("max_steps", 0)
+        if stalled:
+            solver = f.config.get("solver") or {}
+            method = solver.get("method", "auto")
+            lines.append(f"- `{f.label}`: {stalled} of {len(f.df)} runs stopped at `max_steps` "
+                         f"({solver.get('max_steps', '-')}) on solver `{method}`: {max_steps_advice(method)}.")
+    if lines:
+        rep.w("Runs that stopped at the step limit (their rows are kept, with status `max_steps`):", "", *lines, "")
 
 
 def user_laws(rep: Writer):

@@ -55,6 +55,7 @@ def test_run_default_folder_summary_and_resume(config_file, tmp_path, monkeypatc
     assert f"results: {out.relative_to(tmp_path)}" in r.output
     for word in ("status", "ok", "median", "95%", "e_final", "rate_theta", "theta_tilde_final", "peak memory"):
         assert word in r.output
+    assert "stopped at max_steps" not in r.output
     before = pd.read_parquet(out / "summary.parquet")
     assert len(before) == 12
     # resuming a finished folder computes nothing and gives the same table
@@ -65,6 +66,34 @@ def test_run_default_folder_summary_and_resume(config_file, tmp_path, monkeypatc
     pd.testing.assert_frame_equal(pd.read_parquet(out / "summary.parquet"), before)
     r = CliRunner().invoke(main, ["run", str(config_file), "--out", str(out), "--no-progress", "--in-process", "--set", "seed=5"])
     assert r.exit_code == 2 and "another experiment" in r.output
+
+
+def test_run_and_report_say_what_to_try_when_runs_stop_at_max_steps(config_file, tmp_path):
+    """A damping gain far past (kn02)'s bound stalls the default solver (every run at max_steps):
+    the run completes, and its summary and the report say so and name the solver that does not stall."""
+    from clx._solver_choice import max_steps_advice
+
+    out = tmp_path / "runs" / "stiff"
+    r = CliRunner().invoke(main, ["run", str(config_file), "--out", str(out), "--no-progress", "--in-process",
+                                  "--set", "controller.gains.kn2=24"])
+    assert r.exit_code == 0, r.output
+    assert "12 of 12 samples stopped at max_steps (2000) on solver auto" in r.output
+    assert max_steps_advice("auto") in r.output and "rodas5" in max_steps_advice("auto")
+    r = CliRunner().invoke(main, ["report", str(tmp_path / "runs"), "--out", str(tmp_path / "report.md")])
+    assert r.exit_code == 0, r.output
+    text = (tmp_path / "report.md").read_text()
+    assert f"- `mc-test`: 12 of 12 runs stopped at `max_steps` (2000) on solver `auto`: {max_steps_advice('auto')}." in text
+
+
+@pytest.mark.slow
+def test_the_advice_for_runs_at_max_steps_holds(config_file, tmp_path):
+    """What ``max_steps_advice`` suggests for the stalled default solver, ``solver.method=rodas5``,
+    runs the same stiff batch to t1 with every run ok."""
+    r = CliRunner().invoke(main, ["run", str(config_file), "--out", str(tmp_path / "r5"), "--no-progress", "--in-process",
+                                  "--set", "controller.gains.kn2=24", "--set", "solver.method=rodas5"])
+    assert r.exit_code == 0, r.output
+    assert "stopped at max_steps" not in r.output
+    assert (pd.read_parquet(tmp_path / "r5" / "summary.parquet")["status"] == "ok").all()
 
 
 @pytest.mark.slow
