@@ -92,9 +92,11 @@ def full(args) -> dict:
 
     partial = out_dir / "results.partial.json"
 
-    def checkpoint():  # what a run stopped midway (a device call's time limit) still leaves
-        partial.write_text(json.dumps(dict(res, total_wall_s=time.perf_counter() - t_all, partial=True), indent=2,
-                                      default=float))
+    def checkpoint():  # what a run stopped midway (a device call's time limit) still leaves; never half-written
+        tmp = partial.with_suffix(".tmp")
+        tmp.write_text(json.dumps(dict(res, total_wall_s=time.perf_counter() - t_all, partial=True), indent=2,
+                                  default=float))
+        os.replace(tmp, partial)
 
     say(f"scipy solve_ivp loop: {args.scipy_runs} runs")
     sc = bench_scipy(x, args.scipy_runs)
@@ -199,16 +201,27 @@ def million(args) -> dict:
         plan = make_plan(clx.experiments.load_config(ROOT / "configs" / "default.yaml", overrides), out)
         executor = shard_batch(batch_function(plan))
     t0 = time.perf_counter()
+    stopped = None
     with PeakRSS() as mem:
-        clx.experiments.run(ROOT / "configs" / "default.yaml", out, overrides=overrides, progress=True,
-                           executor=executor)
+        try:
+            clx.experiments.run(ROOT / "configs" / "default.yaml", out, overrides=overrides, progress=True,
+                               executor=executor)
+        except KeyboardInterrupt as err:  # a time limit (benchmarks/gpu.sh): report the chunks that finished
+            stopped = err
     wall = time.perf_counter() - t0
-    manifest = json.loads((out / "manifest.json").read_text())
-    r = dict(n=args.n, chunk_size=args.chunk, n_chunks=manifest["n_chunks"], wall_s=wall,
-             runs_per_s=args.n / wall, peak_rss_mib=mem.peak_mib, devices_used=jax.local_device_count(),
-             counts_by_status=manifest["counts_by_status"], results=str(out),
-             date=datetime.datetime.now().astimezone().isoformat(timespec="seconds"),
+    r = dict(chunk_size=args.chunk, wall_s=wall, peak_rss_mib=mem.peak_mib, devices_used=jax.local_device_count(),
+             results=str(out), date=datetime.datetime.now().astimezone().isoformat(timespec="seconds"),
              machine=machine_info()["cpu"], devices=machine_info()["devices"])
+    if stopped is None:
+        manifest = json.loads((out / "manifest.json").read_text())
+        r.update(n=args.n, n_chunks=manifest["n_chunks"], runs_per_s=args.n / wall,
+                 counts_by_status=manifest["counts_by_status"])
+    else:
+        done = min(len(list((out / "chunks").glob(f"chunk-*.{ext}"))) for ext in ("json", "parquet"))
+        n_done = min(args.n, done * args.chunk)
+        r.update(n=n_done, n_chunks=done, runs_per_s=n_done / wall,
+                 note=f"stopped by a time limit after {done} chunks ({n_done:,} of the {args.n:,} runs asked for); "
+                      "the rate includes the first compile")
     if args.extrapolate_to:
         r["extrapolated_to"] = args.extrapolate_to
         r["extrapolated_wall_s"] = wall * args.extrapolate_to / args.n
@@ -218,15 +231,17 @@ def million(args) -> dict:
         old.setdefault("runs", []).append(r)
         path.write_text(json.dumps(old, indent=2, default=float))
     print(json.dumps(r, indent=2, default=float))
-    if args.json_out:
-        pathlib.Path(args.json_out).write_text(json.dumps(r, indent=2, default=float))
+    if args.json_out:  # million.json's form, which --report-only reads beside results.json
+        pathlib.Path(args.json_out).write_text(json.dumps(dict(runs=[r]), indent=2, default=float))
+    if stopped is not None:
+        raise stopped
     return r
 
 
 # ----------------------------------------------------------------------------------------------
 
 
-def main(argv=None):
+def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m benchmarks.bench", description=__doc__.split("\n\n")[0],
                                 allow_abbrev=False)  # the million subcommand's --n is no abbreviation
     sub = p.add_subparsers(dest="cmd")
@@ -263,7 +278,11 @@ def main(argv=None):
     pm.add_argument("--write", action="store_true", help="append the figures to benchmarks/million.json")
     pm.add_argument("--set", action="append", help="extra config override KEY=VALUE")
     pm.add_argument("--json-out", default=None, help="also write the figures to this file")
-    args = p.parse_args(argv)
+    return p
+
+
+def main(argv=None):
+    args = parser().parse_args(argv)
     if args.cmd == "compile-probe":
         print(json.dumps(compile_probe(args.n, args.cache)))
         return

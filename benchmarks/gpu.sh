@@ -6,7 +6,9 @@
 #     bash benchmarks/gpu_wheels.sh                        # here, first: clx's missing needs -> .whl/
 #     # then one device call: command "CLX_GPU_OUT=$OUT bash benchmarks/gpu.sh", carry [".whl"],
 #     # timeout_s 600. Its files come back from $OUT: gpu.log, check.json, RESULTS.md, results.json,
-#     # scaling.png, million.json (and results.partial.json if the benchmark was cut short).
+#     # scaling.png, million.json (and results.partial.json if the benchmark was cut short,
+#     # check-carried.json if the carried libraries failed the check). When the session has less
+#     # than ~11 minutes of device time left, set CLX_GPU_BUDGET_S to status's budget_left_s - 120.
 #
 # On a machine that reaches the registry (no jax with CUDA yet), it makes a virtual environment
 # (.venv-gpu, or $CLX_GPU_VENV), installs clx with its dev and bench extras and
@@ -14,8 +16,9 @@
 #
 # Stages, each given what is left of $CLX_GPU_BUDGET_S (default 540 s):
 #   1. benchmarks/gpu_check.py: the packages imported, float64, and clx on the GPU against clx on the
-#      host CPU (default solver and rodas5). With the image, if the carried jax-side libraries
-#      (diffrax, equinox, ...) fail it, it is rerun on the image's own; if both fail, it stops here.
+#      host CPU (default solver and rodas5), at most 240 s. With the image, if clx does not import
+#      or run with the carried jax-side libraries (diffrax, equinox, ...), it is rerun on the
+#      image's own; if the check still fails, the script stops here.
 #   2. python -m benchmarks.bench, GPU as device 0, with a GPU-sized default argument list (below;
 #      arguments given to this script replace it). The host-CPU peers (scipy loop, numba + LSODA /
 #      RK45 on every core) run first, then the clx rows; each section is checkpointed to
@@ -60,9 +63,14 @@ fi
 
 IMAGE_PY=${CLX_GPU_PYTHON:-python3}
 WHEELS=${CLX_WHEEL_DIR:-.whl}
-sees_gpu() { "$1" -c "import jax, sys; sys.exit(jax.default_backend() != 'gpu')" 2>/dev/null; }
-if [ -z "${CLX_GPU_VENV:-}" ] && "$IMAGE_PY" -c "import jax" 2>/dev/null \
-        && { [ -n "${CLX_GPU_ALLOW_CPU:-}" ] || sees_gpu "$IMAGE_PY"; }; then
+# The check below compares the GPU with the host CPU: jax must keep its CPU backend.
+if [ -n "${JAX_PLATFORMS:-}" ] && [[ "$JAX_PLATFORMS" != *cpu* ]]; then export JAX_PLATFORMS="$JAX_PLATFORMS,cpu"; fi
+if [ -z "${CLX_GPU_VENV:-}" ] && "$IMAGE_PY" -c "import jax" 2>/dev/null; then
+    if [ -z "${CLX_GPU_ALLOW_CPU:-}" ] && ! "$IMAGE_PY" -c "import jax, sys; sys.exit(jax.default_backend() != 'gpu')"; then
+        echo "gpu.sh: $IMAGE_PY has jax but jax sees no GPU:"
+        "$IMAGE_PY" -c "import jax; print(jax.__version__, jax.devices())" || true
+        exit 1
+    fi
     MODE=image
     PY=$IMAGE_PY
     SITE=${CLX_GPU_SITE:-/tmp/clx-gpu-site}
@@ -108,26 +116,33 @@ export XLA_PYTHON_CLIENT_PREALLOCATE=false JAX_ENABLE_X64=1 PYTHONUNBUFFERED=1
 CHECK_ARGS=(--out "$RESULTS" ${CLX_GPU_CHECK_ARGS:-})
 [ -n "${CLX_GPU_ALLOW_CPU:-}" ] && CHECK_ARGS+=(--allow-cpu)
 
+CHECK_LIMIT=240  # a hung or endless compile must not take the whole budget
+check_for() { local s; s=$(left); echo $((s < CHECK_LIMIT ? s : CHECK_LIMIT)); }
 echo "gpu.sh: stage 1, the check ($(left) s left)"
-if ! within "$(left)" "$PY" -m benchmarks.gpu_check "${CHECK_ARGS[@]}"; then
-    if [ "$MODE" = image ] && ls "$WHEELS"/*.whl >/dev/null 2>&1; then
-        mv "$RESULTS/check.json" "$RESULTS/check-carried.json" 2>/dev/null || true
-        echo "gpu.sh: the check failed with the carried jax-side libraries; again with the image's own"
-        install_wheels not-jax-side
-        within "$(left)" "$PY" -m benchmarks.gpu_check "${CHECK_ARGS[@]}" \
-            || { echo "gpu.sh: the check failed both ways (check-carried.json, check.json)"; exit 1; }
-    else
-        echo "gpu.sh: the check failed (check.json)"; exit 1
-    fi
+status=0
+within "$(check_for)" "$PY" -m benchmarks.gpu_check "${CHECK_ARGS[@]}" || status=$?
+# status 2: a package missing, or clx failing to import or run with these libraries (gpu_check.BROKEN)
+if [ $status -eq 2 ] && [ "$MODE" = image ] && ls "$WHEELS"/*.whl >/dev/null 2>&1; then
+    mv "$RESULTS/check.json" "$RESULTS/check-carried.json" 2>/dev/null || true
+    echo "gpu.sh: clx did not run with the carried jax-side libraries (check-carried.json); again with the image's own"
+    install_wheels not-jax-side
+    status=0
+    within "$(check_for)" "$PY" -m benchmarks.gpu_check "${CHECK_ARGS[@]}" || status=$?
 fi
+if [ $status -ne 0 ]; then echo "gpu.sh: the check failed (status $status; check.json)"; exit 1; fi
 
 failed=0
 note_status() {  # $1: stage, $2: its exit status; running out of time (124, or 130 after SIGINT) is no failure
     case $2 in
         0) ;;
-        124|130|137) echo "gpu.sh: $1 ran out of time (status $2)" ;;
+        124|130) echo "gpu.sh: $1 ran out of time (status $2)" ;;
+        137) echo "gpu.sh: $1 was killed (status 137: 20 s after its time ran out, or for memory)" ;;
         *) echo "gpu.sh: $1 failed (status $2)"; failed=1 ;;
     esac
+}
+report_again() {  # RESULTS.md from what the benchmark left (results.json, else results.partial.json), million.json too
+    [ -e "$RESULTS/results.json" ] || [ -e "$RESULTS/results.partial.json" ] || return 0
+    "$PY" -m benchmarks.bench --out "$RESULTS" --report-only || note_status "the report" $?
 }
 RESERVE=$( (stage million && [ "$MILLION_N" -gt 0 ]) && echo 120 || echo 0)  # seconds kept for stage 3
 if stage bench; then
@@ -136,9 +151,9 @@ if stage bench; then
     status=0
     within "$(( $(left) - RESERVE ))" "$PY" -m benchmarks.bench --out "$RESULTS" "${BENCH_ARGS[@]}" || status=$?
     note_status "the benchmark" $status
-    if [ ! -e "$RESULTS/results.json" ] && [ -e "$RESULTS/results.partial.json" ]; then
-        echo "gpu.sh: RESULTS.md from the sections the benchmark finished (results.partial.json)"
-        "$PY" -m benchmarks.bench --out "$RESULTS" --report-only || note_status "the partial report" $?
+    if [ $status -ne 0 ]; then
+        echo "gpu.sh: RESULTS.md from the sections the benchmark finished"
+        report_again
     fi
 fi
 if stage million && [ "$MILLION_N" -gt 0 ]; then
@@ -148,6 +163,7 @@ if stage million && [ "$MILLION_N" -gt 0 ]; then
         within "$(left)" "$PY" -m benchmarks.bench million --n "$MILLION_N" --chunk "$CHUNK" \
             --json-out "$RESULTS/million.json" || status=$?
         note_status "stage 3" $status
+        report_again  # RESULTS.md with the chunked job's row
     else
         echo "gpu.sh: stage 3 skipped ($(left) s left)"
     fi

@@ -167,8 +167,8 @@ def report(res: dict) -> str:
     L.append("# clx benchmarks\n")
     L.append(f"Produced by `{res['command']}` (see `benchmarks/bench.py`; `clx bench` runs the same).\n")
     if res.get("partial"):
-        L.append("**Partial:** the run stopped before its end (a time limit); these are the sections it finished, "
-                 "from `results.partial.json`.\n")
+        L.append("**Partial:** the run stopped before its end (a time limit or an error); these are the sections it "
+                 "finished, from `results.partial.json`.\n")
     L.append(f"- Machine: {m['cpu']}, {m['cores']} cores, {m['memory_gib']:.0f} GiB; {m['platform']}")
     L.append(f"- Date: {m['date']}; load average at start {tuple(round(v, 1) for v in m['load_average'] or ())}")
     L.append(f"- jax {m['versions']['jax']}, jaxlib {m['versions']['jaxlib']}, diffrax {m['versions']['diffrax']}, "

@@ -23,9 +23,9 @@ from ._experiment.sections import StackConfig
 from ._experiment.store import read_summary
 from ._metrics import run_metrics, theorem_constant
 from ._registry import CONTROLLERS, DEFAULT_TRAJECTORY, TRAJECTORIES, make_system
-from ._solver_choice import max_steps_advice
 from ._report import report_command
 from ._simulate import STATUS_NAMES, simulate
+from ._solver_choice import max_steps_advice
 from ._stack import Stack
 from ._stats import chernoff_sample_size
 

@@ -58,7 +58,8 @@ def max_steps_advice(method: str) -> str:
                 "(a loop that grows without crossing `solver.divergence_bound`)")
     return (f"a loop made stiff by its gains (large damping gains such as k_n1, k_n2 inside (kn01)/(kn02)) stalls "
             f"`{method}`; `solver: {{method: rodas5}}` (`--set solver.method=rodas5`) takes the whole loop's Jacobian "
-            "each step and does not stall there (docs/controllers.md, \"Opting into the stiffness-aware solver\")")
+            "each step and does not stall there (docs/controllers.md, \"Opting into the stiffness-aware solver\"); "
+            "if the loop is not stiff, raise `solver.max_steps`")
 
 
 def auto_solver(controller: AbstractController, ctrl_state) -> str:

@@ -27,6 +27,11 @@ def carried_names() -> list[str]:
     return [_norm(n) for n in re.search(r'CARRIED="([^"]*)"', text).group(1).split()]
 
 
+def jax_side_names() -> set[str]:
+    """The carried libraries gpu.sh drops when they fail with the image's jax (its ``JAX_SIDE``)."""
+    return {_norm(n) for n in re.search(r'JAX_SIDE="([^"]*)"', GPU_SH.read_text()).group(1).split()}
+
+
 def lock_versions() -> dict[str, str]:
     pins = {}
     for line in (ROOT / "requirements.lock").read_text().splitlines():
@@ -49,6 +54,7 @@ def test_carried_wheels_are_locked_and_close_over_their_needs():
 
     carried, pins = set(carried_names()), lock_versions()
     assert carried and carried <= set(pins), sorted(carried - set(pins))
+    assert jax_side_names() <= carried
     image_side = {"jax", "jaxlib", "numpy", "typing_extensions", "packaging", "h5py"}
     for name in carried:
         for req in metadata.requires(name) or []:
@@ -75,6 +81,93 @@ def test_report_of_a_run_cut_short():
     assert "**Partial:**" in text
     assert "| numba RHS + LSODA | 2 | 50.0 |" in text
     assert "| fixed-step RK4 fused `lax.scan` (ceiling)" not in text and "| Python loop over jitted" not in text
+
+
+def test_benchmark_options():
+    """The options gpu.sh passes parse (``million --n`` once was an ambiguous abbreviation)."""
+    from benchmarks.bench import parser
+
+    a = parser().parse_args(["million", "--n", "5", "--chunk", "4", "--json-out", "m.json"])
+    assert (a.cmd, a.n, a.chunk, a.json_out) == ("million", 5, 4, "m.json")
+    a = parser().parse_args(["--no-solvers", "--ceiling-h", "0.0016", "--sizes", "4096"])
+    assert a.no_solvers and a.ceiling_h == 0.0016 and a.sizes == "4096"
+    with pytest.raises(SystemExit):
+        parser().parse_args(["--no", "1"])
+
+
+# ----------------------------------------------------------------------------------------------
+# gpu.sh's stages and time budget, with a stand-in interpreter (no jax): what it runs, what it keeps
+# ----------------------------------------------------------------------------------------------
+
+STUB = """#!/bin/sh
+# A stand-in for the image's python: "-c CODE" succeeds, "-m pip" does nothing, the check and the
+# benchmark do what STUB_CHECK (exit status) and STUB_BENCH (ok | fail | hang) say.
+echo "stub $*" >> "$CLX_GPU_OUT/calls"
+case "$1" in -c) exit 0 ;; esac
+case "$2" in
+    pip) exit 0 ;;
+    benchmarks.gpu_check) echo '{"ok": true}' > "$CLX_GPU_OUT/check.json"; exit "${STUB_CHECK:-0}" ;;
+    benchmarks.bench)
+        case "$*" in *--report-only*) echo report > "$CLX_GPU_OUT/RESULTS.md"; exit 0 ;; esac
+        case "$*" in *million*) echo '{"runs": []}' > "$CLX_GPU_OUT/million.json"; exit 0 ;; esac
+        echo '{}' > "$CLX_GPU_OUT/results.partial.json"
+        case "${STUB_BENCH:-ok}" in
+            ok) echo '{}' > "$CLX_GPU_OUT/results.json"; rm "$CLX_GPU_OUT/results.partial.json" ;;
+            fail) exit 3 ;;
+            hang) exec sleep 120 ;;
+        esac ;;
+esac
+"""
+
+
+def _stub_run(tmp: pathlib.Path, budget: int, **env_extra) -> tuple[subprocess.CompletedProcess, str]:
+    stub = tmp / "stub-python"
+    stub.write_text(STUB)
+    stub.chmod(0o755)
+    out = tmp / "out"
+    out.mkdir(exist_ok=True)
+    (tmp / "wheels").mkdir(exist_ok=True)
+    (tmp / "wheels" / "equinox-0-py3-none-any.whl").write_text("")
+    env = {k: v for k, v in os.environ.items() if not k.startswith("CLX_")}
+    env.update(CLX_GPU_PYTHON=str(stub), CLX_GPU_ALLOW_CPU="1", CLX_GPU_OUT=str(out), CLX_GPU_SITE=str(tmp / "site"),
+               CLX_WHEEL_DIR=str(tmp / "wheels"), CLX_GPU_BUDGET_S=str(budget), **env_extra)
+    r = subprocess.run(["bash", str(GPU_SH)], cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
+    return r, (out / "calls").read_text() if (out / "calls").exists() else ""
+
+
+def test_a_failing_benchmark_fails_the_script_and_still_reports(tmp_path):
+    r, calls = _stub_run(tmp_path, 600, STUB_BENCH="fail", CLX_GPU_MILLION_N="0")
+    assert r.returncode == 1, r.stdout
+    assert "the benchmark failed (status 3)" in r.stdout
+    assert "--report-only" in calls and (tmp_path / "out" / "RESULTS.md").exists()
+
+
+def test_the_check_falls_back_only_when_clx_does_not_import(tmp_path):
+    """Status 2 (BROKEN): a second check on the image's own libraries; status 1 (a wrong number):
+    no second check, and the script stops before the benchmark."""
+    r, calls = _stub_run(tmp_path, 600, STUB_CHECK="1")
+    assert r.returncode == 1 and calls.count("benchmarks.gpu_check") == 1 and "benchmarks.bench" not in calls
+    (tmp_path / "out" / "calls").unlink()
+    r, calls = _stub_run(tmp_path, 600, STUB_CHECK="2")
+    assert r.returncode == 1 and calls.count("benchmarks.gpu_check") == 2, r.stdout
+    assert (tmp_path / "out" / "check-carried.json").exists() and "benchmarks.bench" not in calls
+
+
+def test_all_stages_run_in_order_within_the_budget(tmp_path):
+    r, calls = _stub_run(tmp_path, 600)
+    assert r.returncode == 0, r.stdout
+    order = [line.split()[2] + (" million" if "million" in line else "") + (" report" if "report-only" in line else "")
+             for line in calls.splitlines() if " -m benchmarks." in line]
+    assert order == ["benchmarks.gpu_check", "benchmarks.bench", "benchmarks.bench million",
+                     "benchmarks.bench report"], order
+
+
+@pytest.mark.slow
+def test_a_benchmark_cut_by_the_budget_is_no_failure_and_leaves_its_report(tmp_path):
+    r, calls = _stub_run(tmp_path, 14, STUB_BENCH="hang", CLX_GPU_MILLION_N="0")
+    assert r.returncode == 0, r.stdout
+    assert "the benchmark ran out of time (status 124)" in r.stdout
+    assert (tmp_path / "out" / "results.partial.json").exists() and (tmp_path / "out" / "RESULTS.md").exists()
 
 
 # ----------------------------------------------------------------------------------------------
@@ -154,8 +247,7 @@ def test_image_mode_falls_back_to_the_images_own_jax_side_libraries(tmp_path, wh
         z.writestr(f"{info}/METADATA", f"Metadata-Version: 2.1\nName: equinox\nVersion: {version}\n")
         z.writestr(f"{info}/WHEEL", "Wheel-Version: 1.0\nRoot-Is-Purelib: true\nTag: py3-none-any\n")
         z.writestr(f"{info}/RECORD", "")
-    jax_side = {"diffrax", "equinox", "lineax", "optimistix", "jaxtyping", "wadler_lindig"}
-    view = _image_view(tmp_path / "image", set(carried_names()) - jax_side)  # the image has its own
+    view = _image_view(tmp_path / "image", set(carried_names()) - jax_side_names())  # the image has its own
     r = _run_check(tmp_path, view, broken)
     assert r.returncode == 0, r.stdout[-4000:] + r.stderr[-4000:]
     first = json.loads((tmp_path / "out" / "check-carried.json").read_text())
