@@ -16,7 +16,7 @@ from tabulate import tabulate
 
 from ._bench_cli import bench_command
 from ._experiment.errors import ConfigError, FolderBusy
-from ._experiment.jax_setup import prepare_jax
+from ._experiment.jax_setup import prepare_jax, split_host_devices
 from ._experiment.loading import load_config
 from ._experiment.runner import WorkerFailed, resume as resume_folder, run_experiment
 from ._experiment.sections import StackConfig
@@ -24,8 +24,8 @@ from ._experiment.store import read_summary
 from ._metrics import run_metrics, theorem_constant
 from ._registry import CONTROLLERS, DEFAULT_TRAJECTORY, TRAJECTORIES, make_system
 from ._report import report_command
+from ._report_text import max_steps_advice
 from ._simulate import STATUS_NAMES, simulate
-from ._solver_choice import max_steps_advice
 from ._stack import Stack
 from ._stats import chernoff_sample_size
 
@@ -34,6 +34,13 @@ _SET_HELP = "override a config key, e.g. --set controller.gains.kp=30 (value rea
 
 def _prepare_jax():
     prepare_jax()  # the XLA flag before the first computation starts the backend, then float64
+
+
+def _split_host_devices():
+    try:
+        split_host_devices()
+    except ValueError as err:  # a bad CLX_HOST_DEVICES: refused before any work
+        _fail(err)
 
 
 def _fail(err) -> None:
@@ -192,7 +199,11 @@ def _run_on_cluster(config, out, overrides, progress, cluster) -> pathlib.Path:
               help="schedule the chunks with Dask: N local worker processes, or a running scheduler "
                    "(pip install 'clx[cluster]'; see docs/scaling.md)")
 def run(config, out, overrides, progress, process_index, process_count, in_process, chunk_timeout, cluster):
-    """Run the Monte Carlo experiment of CONFIG (resumes when --out holds a partial run)."""
+    """Run the Monte Carlo experiment of CONFIG (resumes when --out holds a partial run). On a CPU
+    host each chunk is split over one XLA device per core (CLX_HOST_DEVICES=N or auto, the
+    default; not with --cluster or --process-count > 1, where the processes share the cores)."""
+    if not cluster and process_count == 1:
+        _split_host_devices()
     _prepare_jax()
     if cluster:
         return print_summary(_run_on_cluster(config, out, overrides, progress, cluster))
@@ -205,7 +216,8 @@ def run(config, out, overrides, progress, process_index, process_count, in_proce
 @click.option("--in-process", is_flag=True, help="compute in this process (default: a watched worker process)")
 @click.option("--chunk-timeout", type=float, default=None, metavar="SECONDS")
 def resume(folder, progress, in_process, chunk_timeout):
-    """Resume (or re-merge) the run in FOLDER from its own config.yaml."""
+    """Resume (or re-merge) the run in FOLDER from its own config.yaml (host devices as for run)."""
+    _split_host_devices()
     _prepare_jax()
     folder = pathlib.Path(folder)
     if not (folder / "config.yaml").exists():

@@ -30,12 +30,12 @@ from ._report_text import (
     Writer,
     conditions_text,
     fmt,
+    max_steps_advice,
     md_table,
     pct_ci,
     pct_interval,
     quantile_cell,
 )
-from ._solver_choice import max_steps_advice
 from ._stats import binomial_ci
 
 

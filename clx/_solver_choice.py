@@ -47,19 +47,6 @@ SOLVERS = ("auto", "etdrk4", "kencarp5", "kencarp5_arm", "kencarp4", "rodas5", "
 
 
 DEFAULT_SOLVER = "auto"  # why: benchmarks/notes.md, "The solver (issue 9)" sections
-STIFF_SOLVERS = ("rodas5", "rodas5p")  # the whole loop's Jacobian each step: no gain makes them stall
-
-
-def max_steps_advice(method: str) -> str:
-    """What to try for runs that stopped at ``max_steps`` on the solver named ``method``: the one
-    text that ``clx run``'s summary and the report print."""
-    if method in STIFF_SOLVERS:
-        return (f"`{method}` is already the solver for stiff loops: raise `solver.max_steps`, or look at those runs "
-                "(a loop that grows without crossing `solver.divergence_bound`)")
-    return (f"a loop made stiff by its gains (large damping gains such as k_n1, k_n2 inside (kn01)/(kn02)) stalls "
-            f"`{method}`; `solver: {{method: rodas5}}` (`--set solver.method=rodas5`) takes the whole loop's Jacobian "
-            "each step and does not stall there (docs/controllers.md, \"Opting into the stiffness-aware solver\"); "
-            "if the loop is not stiff, raise `solver.max_steps`")
 
 
 def auto_solver(controller: AbstractController, ctrl_state) -> str:

@@ -162,6 +162,8 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
 
     ex.configure_xla_cpu()  # before load_config starts jax's backend (see its docstring)
+    # the `clx run` processes share the cores: each splits its chunks over its share of them
+    os.environ.setdefault("CLX_HOST_DEVICES", str(max(1, (os.cpu_count() or 1) // max(1, args.jobs))))
     jax.config.update("jax_enable_x64", True)
     out_root = args.out or ROOT / "runs" / f"verdicts-{args.scale}"
     out_root.mkdir(parents=True, exist_ok=True)

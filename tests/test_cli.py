@@ -71,7 +71,8 @@ def test_run_default_folder_summary_and_resume(config_file, tmp_path, monkeypatc
 def test_run_and_report_say_what_to_try_when_runs_stop_at_max_steps(config_file, tmp_path):
     """A damping gain far past (kn02)'s bound stalls the default solver (every run at max_steps):
     the run completes, and its summary and the report say so and name the solver that does not stall."""
-    from clx._solver_choice import max_steps_advice
+    import clx
+    from clx._report_text import STALL_FREE_SOLVERS, max_steps_advice
 
     out = tmp_path / "runs" / "stiff"
     r = CliRunner().invoke(main, ["run", str(config_file), "--out", str(out), "--no-progress", "--in-process",
@@ -79,6 +80,7 @@ def test_run_and_report_say_what_to_try_when_runs_stop_at_max_steps(config_file,
     assert r.exit_code == 0, r.output
     assert "12 of 12 samples stopped at max_steps (2000) on solver auto" in r.output
     assert max_steps_advice("auto") in r.output and "rodas5" in max_steps_advice("auto")
+    assert set(STALL_FREE_SOLVERS) <= set(clx.SOLVERS)
     r = CliRunner().invoke(main, ["report", str(tmp_path / "runs"), "--out", str(tmp_path / "report.md")])
     assert r.exit_code == 0, r.output
     text = (tmp_path / "report.md").read_text()

@@ -113,3 +113,78 @@ def test_monte_carlo_chunks_sharded_equal_one_device(tmp_path):
         tables[devices] = pd.read_parquet(out / "summary.parquet")
     assert len(tables[1]) == 6
     pd.testing.assert_frame_equal(tables[1], tables[2], check_exact=False, rtol=1e-10, atol=1e-12)
+
+
+# ----------------------------------------------------------------------------------------------
+# `clx run` splits a CPU host into one device per core (CLX_HOST_DEVICES, clx._experiment.jax_setup)
+# ----------------------------------------------------------------------------------------------
+
+
+def test_host_device_count_reads_clx_host_devices(monkeypatch):
+    from clx._experiment import jax_setup
+
+    monkeypatch.setenv("CLX_HOST_DEVICES", "auto")
+    assert jax_setup.host_device_count() == len(os.sched_getaffinity(0))
+    monkeypatch.setenv("CLX_HOST_DEVICES", " 3 ")
+    assert jax_setup.host_device_count() == 3
+    for bad in ("0", "-2", "two", "1.5"):
+        monkeypatch.setenv("CLX_HOST_DEVICES", bad)
+        with pytest.raises(ValueError, match="CLX_HOST_DEVICES must be a positive whole number or 'auto'"):
+            jax_setup.host_device_count()
+
+
+def test_split_host_devices_leaves_a_given_count_and_a_started_backend_alone(monkeypatch):
+    from clx._experiment import jax_setup
+
+    monkeypatch.setattr(jax_setup, "_backend_started", lambda: False)
+    monkeypatch.setenv("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false")
+    assert jax_setup.split_host_devices(3)
+    assert os.environ["XLA_FLAGS"] == "--xla_cpu_multi_thread_eigen=false --xla_force_host_platform_device_count=3"
+    assert not jax_setup.split_host_devices(4)  # XLA_FLAGS already says how many
+    assert os.environ["XLA_FLAGS"].count("device_count") == 1
+    monkeypatch.setenv("XLA_FLAGS", "")
+    assert not jax_setup.split_host_devices(1)  # one device: nothing to ask for
+    monkeypatch.setattr(jax_setup, "_backend_started", lambda: True)
+    assert not jax_setup.split_host_devices(2) and os.environ["XLA_FLAGS"] == ""
+
+
+def test_clx_run_refuses_a_bad_clx_host_devices_before_any_work(tmp_path, monkeypatch):
+    from click.testing import CliRunner
+
+    from clx._cli import main
+
+    monkeypatch.setenv("CLX_HOST_DEVICES", "many")
+    out = tmp_path / "never"
+    r = CliRunner().invoke(main, ["run", str(ROOT / "configs" / "default.yaml"), "--out", str(out)])
+    assert r.exit_code == 2 and "CLX_HOST_DEVICES must be a positive whole number" in r.output
+    assert not out.exists()
+
+
+@pytest.mark.slow
+def test_clx_run_splits_the_host_into_one_device_per_core_by_default(tmp_path):
+    """`clx run` in a fresh process with CLX_HOST_DEVICES unset ("auto") and no device count in
+    XLA_FLAGS: its chunks run on one device per core, with the results of a one-device run."""
+    import pandas as pd
+
+    cores = len(os.sched_getaffinity(0))
+    if cores < 2:
+        pytest.skip("one core: nothing to split")
+    clx_cli = pathlib.Path(sys.executable).parent / "clx"
+    results = {}
+    for devices in ("auto", "1"):
+        env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "CLX_HOST_DEVICES")}
+        if devices == "1":
+            env["CLX_HOST_DEVICES"] = "1"
+        out = tmp_path / devices
+        r = subprocess.run([str(clx_cli), "run", str(ROOT / "configs" / "default.yaml"), "--out", str(out),
+                            "--no-progress", "--set", "n_samples=8", "--set", "chunk_size=8", "--set", "t1=2.0",
+                            "--set", "output.plots=false"], cwd=ROOT, env=env, capture_output=True, text=True,
+                           timeout=600)
+        assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+        manifest = json.loads((out / "manifest.json").read_text())
+        results[devices] = (len(manifest["device"]["jax_devices"]), pd.read_parquet(out / "summary.parquet"))
+    assert results["auto"][0] == cores and results["1"][0] == 1
+    a, b = results["auto"][1], results["1"][1]
+    assert (a["status"] == b["status"]).all()
+    for col in ("e_final", "theta_tilde_final", "rate_e"):
+        assert float((a[col] - b[col]).abs().max()) <= 1e-7, col

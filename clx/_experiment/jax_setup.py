@@ -1,6 +1,7 @@
-"""The one home of clx's jax set-up: float64, and the XLA:CPU flag that keeps big batches from
-hanging. ``configure_xla_cpu`` must run before jax's backend starts (the CLI, the runner and the
-Dask workers call it first); ``enable_x64`` before arrays are made."""
+"""The one home of clx's jax set-up: float64, the XLA:CPU flag that keeps big batches from
+hanging, and how many devices ``clx run`` splits a CPU host into. ``configure_xla_cpu`` and
+``split_host_devices`` must run before jax's backend starts (the CLI, the runner and the Dask
+workers call them first); ``enable_x64`` before arrays are made."""
 
 from __future__ import annotations
 
@@ -10,7 +11,51 @@ import warnings
 import jax
 
 EIGEN_FLAG = "--xla_cpu_multi_thread_eigen=false"
+HOST_DEVICES_FLAG = "--xla_force_host_platform_device_count"
+HOST_DEVICES_ENV = "CLX_HOST_DEVICES"
 _warned = False
+
+
+def host_device_count() -> int:
+    """How many XLA:CPU devices ``clx run`` splits this host into: ``$CLX_HOST_DEVICES``, a count
+    or ``auto`` (the default: the cores this process may run on, so that each core integrates its
+    share of a chunk). Raises ``ValueError`` for anything else."""
+    value = os.environ.get(HOST_DEVICES_ENV, "auto").strip().lower()
+    if value == "auto":
+        try:
+            return len(os.sched_getaffinity(0))
+        except AttributeError:  # not Linux
+            return os.cpu_count() or 1
+    try:
+        count = int(value)
+    except ValueError:
+        count = 0
+    if count < 1:
+        raise ValueError(f"{HOST_DEVICES_ENV} must be a positive whole number or 'auto', got {value!r}")
+    return count
+
+
+def _backend_started() -> bool:
+    try:
+        from jax._src import xla_bridge  # private: whether a backend has started
+
+        return bool(getattr(xla_bridge, "_backends", {}))
+    except Exception:  # noqa: BLE001 (private API moved: assume not started)
+        return False
+
+
+def split_host_devices(count: int | None = None) -> bool:
+    """Ask XLA:CPU for ``count`` host devices (default ``host_device_count()``), unless
+    ``XLA_FLAGS`` already sets their number or jax's backend has started (then nothing changes;
+    returns whether the flag was set). Every chunk is then split over them (``shard_batch``),
+    and a spawned worker inherits the flag. On an accelerator it changes nothing: the host
+    platform is not the default one."""
+    count = host_device_count() if count is None else count
+    current = os.environ.get("XLA_FLAGS", "")
+    if count <= 1 or HOST_DEVICES_FLAG.lstrip("-") in current or _backend_started():
+        return False
+    os.environ["XLA_FLAGS"] = f"{current} {HOST_DEVICES_FLAG}={count}".strip()
+    return True
 
 
 def enable_x64() -> None:
@@ -31,13 +76,7 @@ def configure_xla_cpu() -> bool:
     current = os.environ.get("XLA_FLAGS", "")
     if "xla_cpu_multi_thread_eigen" in current:
         return True
-    try:
-        from jax._src import xla_bridge  # private: whether a backend has started
-
-        started = bool(getattr(xla_bridge, "_backends", {}))
-    except Exception:  # noqa: BLE001 (private API moved: assume not started)
-        started = False
-    if started:
+    if _backend_started():
         if jax.default_backend() == "cpu" and not _warned:
             _warned = True
             warnings.warn(f"jax's CPU backend started before clx could set XLA_FLAGS={EIGEN_FLAG}; large vmapped "
