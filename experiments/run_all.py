@@ -158,12 +158,14 @@ def main(argv=None) -> int:
     ap.add_argument("--no-report", action="store_true")
     ap.add_argument("--force", action="store_true", help="rerun finished experiments")
     ap.add_argument("--jobs", type=int, default=os.cpu_count() or 1,
-                    help="experiments run at once, each a `clx run` process on one core (default: one per core)")
+                    help="experiments run at once, each a `clx run` process on its share of the cores "
+                         "(default: one per core)")
     args = ap.parse_args(argv)
 
     ex.configure_xla_cpu()  # before load_config starts jax's backend (see its docstring)
     # the `clx run` processes share the cores: each splits its chunks over its share of them
-    os.environ.setdefault("CLX_HOST_DEVICES", str(max(1, (os.cpu_count() or 1) // max(1, args.jobs))))
+    at_once = max(1, min(args.jobs, len(args.only or EXPERIMENTS)))
+    os.environ.setdefault("CLX_HOST_DEVICES", str(max(1, len(os.sched_getaffinity(0)) // at_once)))
     jax.config.update("jax_enable_x64", True)
     out_root = args.out or ROOT / "runs" / f"verdicts-{args.scale}"
     out_root.mkdir(parents=True, exist_ok=True)

@@ -10,8 +10,9 @@ if "xla_cpu_multi_thread_eigen" not in os.environ.get("XLA_FLAGS", ""):
 # full run here (jax 0.10.2), and the tests compile the same programs in-process anyway.
 os.environ.setdefault("CLX_CACHE_DIR", "off")
 # `clx run` splits a CPU host into one device per core; a test process keeps one device (the CLI
-# tests run in this process, whose later tests would otherwise see several), unless a test asks.
-os.environ.setdefault("CLX_HOST_DEVICES", "1")
+# tests run in this process, whose later tests would otherwise see several), unless a test asks
+# for more in a process of its own.
+os.environ["CLX_HOST_DEVICES"] = "1"
 
 import jax  # noqa: E402
 

@@ -80,7 +80,7 @@ def test_run_and_report_say_what_to_try_when_runs_stop_at_max_steps(config_file,
     assert r.exit_code == 0, r.output
     assert "12 of 12 samples stopped at max_steps (2000) on solver auto" in r.output
     assert max_steps_advice("auto") in r.output and "rodas5" in max_steps_advice("auto")
-    assert set(STALL_FREE_SOLVERS) <= set(clx.SOLVERS)
+    assert set(STALL_FREE_SOLVERS) == {name for name in clx.SOLVERS if name.startswith("rodas")}
     r = CliRunner().invoke(main, ["report", str(tmp_path / "runs"), "--out", str(tmp_path / "report.md")])
     assert r.exit_code == 0, r.output
     text = (tmp_path / "report.md").read_text()

@@ -123,14 +123,28 @@ def test_monte_carlo_chunks_sharded_equal_one_device(tmp_path):
 def test_host_device_count_reads_clx_host_devices(monkeypatch):
     from clx._experiment import jax_setup
 
-    monkeypatch.setenv("CLX_HOST_DEVICES", "auto")
-    assert jax_setup.host_device_count() == len(os.sched_getaffinity(0))
+    for auto in ("auto", "", " AUTO "):
+        monkeypatch.setenv("CLX_HOST_DEVICES", auto)
+        assert jax_setup.host_device_count() == jax_setup.usable_cores() <= len(os.sched_getaffinity(0))
     monkeypatch.setenv("CLX_HOST_DEVICES", " 3 ")
     assert jax_setup.host_device_count() == 3
     for bad in ("0", "-2", "two", "1.5"):
         monkeypatch.setenv("CLX_HOST_DEVICES", bad)
         with pytest.raises(ValueError, match="CLX_HOST_DEVICES must be a positive whole number or 'auto'"):
             jax_setup.host_device_count()
+
+
+def test_usable_cores_reads_a_cgroup_cpu_quota(monkeypatch):
+    import builtins
+
+    from clx._experiment import jax_setup
+
+    real_open = builtins.open
+    for text, expected in (("250000 100000\n", 3), ("max 100000\n", None), ("50000 100000\n", 1)):
+        monkeypatch.setattr(builtins, "open", lambda path, *a, text=text, **k: __import__("io").StringIO(text)
+                            if path == "/sys/fs/cgroup/cpu.max" else real_open(path, *a, **k))
+        cores = len(os.sched_getaffinity(0))
+        assert jax_setup.usable_cores() == (cores if expected is None else min(cores, expected))
 
 
 def test_split_host_devices_leaves_a_given_count_and_a_started_backend_alone(monkeypatch):
@@ -169,21 +183,21 @@ def test_clx_run_splits_the_host_into_one_device_per_core_by_default(tmp_path):
     cores = len(os.sched_getaffinity(0))
     if cores < 2:
         pytest.skip("one core: nothing to split")
-    clx_cli = pathlib.Path(sys.executable).parent / "clx"
     results = {}
     for devices in ("auto", "1"):
         env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "CLX_HOST_DEVICES")}
         if devices == "1":
             env["CLX_HOST_DEVICES"] = "1"
         out = tmp_path / devices
-        r = subprocess.run([str(clx_cli), "run", str(ROOT / "configs" / "default.yaml"), "--out", str(out),
+        r = subprocess.run([sys.executable, "-m", "clx._cli", "run", str(ROOT / "configs" / "default.yaml"), "--out", str(out),
                             "--no-progress", "--set", "n_samples=8", "--set", "chunk_size=8", "--set", "t1=2.0",
                             "--set", "output.plots=false"], cwd=ROOT, env=env, capture_output=True, text=True,
                            timeout=600)
         assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
         manifest = json.loads((out / "manifest.json").read_text())
-        results[devices] = (len(manifest["device"]["jax_devices"]), pd.read_parquet(out / "summary.parquet"))
-    assert results["auto"][0] == cores and results["1"][0] == 1
+        # the devices the worker split each chunk over (chunk stats), not the merging process's
+        results[devices] = (manifest["all_chunks"]["devices"], pd.read_parquet(out / "summary.parquet"))
+    assert results["auto"][0] == [min(cores, 8)] and results["1"][0] == [1]
     a, b = results["auto"][1], results["1"][1]
     assert (a["status"] == b["status"]).all()
     for col in ("e_final", "theta_tilde_final", "rate_e"):

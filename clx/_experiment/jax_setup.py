@@ -1,10 +1,12 @@
 """The one home of clx's jax set-up: float64, the XLA:CPU flag that keeps big batches from
-hanging, and how many devices ``clx run`` splits a CPU host into. ``configure_xla_cpu`` and
-``split_host_devices`` must run before jax's backend starts (the CLI, the runner and the Dask
-workers call them first); ``enable_x64`` before arrays are made."""
+hanging, and how many devices ``clx run`` splits a CPU host into. ``configure_xla_cpu`` must run
+before jax's backend starts (the CLI, the runner and the Dask workers call it first), and so must
+``split_host_devices`` (the CLI's run and resume call it; their spawned worker inherits the
+flag); ``enable_x64`` before arrays are made."""
 
 from __future__ import annotations
 
+import math
 import os
 import warnings
 
@@ -16,22 +18,36 @@ HOST_DEVICES_ENV = "CLX_HOST_DEVICES"
 _warned = False
 
 
+def usable_cores() -> int:
+    """The cores this process may run on: its affinity mask, capped by a cgroup CPU quota (a
+    container's ``--cpus``, a batch system's limit) where one is set."""
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        cores = os.cpu_count() or 1
+    try:
+        quota, period = open("/sys/fs/cgroup/cpu.max").read().split()[:2]
+        if quota != "max":
+            cores = min(cores, max(1, math.ceil(int(quota) / int(period))))
+    except (OSError, ValueError):
+        pass
+    return cores
+
+
 def host_device_count() -> int:
     """How many XLA:CPU devices ``clx run`` splits this host into: ``$CLX_HOST_DEVICES``, a count
-    or ``auto`` (the default: the cores this process may run on, so that each core integrates its
-    share of a chunk). Raises ``ValueError`` for anything else."""
-    value = os.environ.get(HOST_DEVICES_ENV, "auto").strip().lower()
+    or ``auto`` (the default, also when empty: ``usable_cores()``, so that each core integrates
+    its share of a chunk). Raises ``ValueError`` for anything else."""
+    raw = os.environ.get(HOST_DEVICES_ENV, "")
+    value = raw.strip().lower() or "auto"
     if value == "auto":
-        try:
-            return len(os.sched_getaffinity(0))
-        except AttributeError:  # not Linux
-            return os.cpu_count() or 1
+        return usable_cores()
     try:
         count = int(value)
     except ValueError:
         count = 0
     if count < 1:
-        raise ValueError(f"{HOST_DEVICES_ENV} must be a positive whole number or 'auto', got {value!r}")
+        raise ValueError(f"{HOST_DEVICES_ENV} must be a positive whole number or 'auto', got {raw!r}")
     return count
 
 

@@ -129,7 +129,10 @@ def build_manifest(plan, table, chunk_stats: list, session: dict | None) -> dict
         peak_rss_mb=max(session.get("peak_rss_mb") or 0.0, peak_rss_mb()) if session.get("pid", os.getpid()) == os.getpid()
         else session.get("peak_rss_mb"),
         # all chunks, over every session and process
-        all_chunks=dict(wall_s=total_wall, samples_per_s=plan.n_total / total_wall if total_wall > 0 else None),
+        all_chunks=dict(wall_s=total_wall, samples_per_s=plan.n_total / total_wall if total_wall > 0 else None,
+                        # devices each chunk was split over (several values: a resume on another machine;
+                        # the results agree to ~1e-11 across counts, bit for bit at one count)
+                        devices=sorted({s["devices"] for s in chunk_stats if s.get("devices")})),
         sessions=sessions,
         merged=now(),
     )

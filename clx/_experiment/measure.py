@@ -137,6 +137,7 @@ class CompiledBatch:
     fn: object
     compile_time_s: float
     reused: bool
+    devices: int = 1  # how many devices a chunk is split over
 
 
 def compile_batch(plan: Plan) -> CompiledBatch:
@@ -150,11 +151,12 @@ def compile_batch(plan: Plan) -> CompiledBatch:
     enable_compilation_cache()  # CLX_CACHE_DIR (default ~/.cache/clx/jax; "off" disables)
     example = plan.sample_inputs(plan.chunk_indices(0)[0])
     t0 = time.perf_counter()
-    if jax.local_device_count() > 1:  # the chunk's batch axis split over this host's devices
-        fn = shard_batch(batch_function(plan)).compile(example)
+    devices = jax.local_devices()[: max(1, plan.chunk_size)]  # never more devices than a chunk has runs
+    if len(devices) > 1:  # the chunk's batch axis split over this host's devices
+        fn = shard_batch(batch_function(plan), devices).compile(example)
     else:
         fn = jax.jit(batch_function(plan)).lower(example).compile()
-    compiled = CompiledBatch(fn=fn, compile_time_s=time.perf_counter() - t0, reused=False)
+    compiled = CompiledBatch(fn=fn, compile_time_s=time.perf_counter() - t0, reused=False, devices=len(devices))
     while len(_COMPILED) >= 4:
         _COMPILED.pop(next(iter(_COMPILED)))
     _COMPILED[key] = compiled

@@ -39,12 +39,12 @@ def run_chunk(plan: Plan, c: int, *, executor=None) -> dict:
 
     ``executor``: a callable ``inputs -> outputs`` replacing the compiled batch function (e.g.
     ``clx.experiments.shard_batch(clx.experiments.batch_function(plan))``)."""
-    fn = executor if executor is not None else compile_batch(plan).fn
-    result = measure_chunk(plan, c, fn)
+    compiled = compile_batch(plan) if executor is None else None
+    result = measure_chunk(plan, c, executor if executor is not None else compiled.fn)
     wall = result.wall_s
     stats = dict(chunk=c, n_valid=result.n_valid, wall_s=wall,
                  samples_per_s=result.n_valid / wall if wall > 0 else None, pid=os.getpid(), host=platform.node(),
-                 finished=now(), counts=result.counts)
+                 finished=now(), counts=result.counts, devices=None if compiled is None else compiled.devices)
     write_chunk(plan.out, c, result.table, result.arrays, stats)
     return stats
 
