@@ -24,9 +24,10 @@ Modules: ``config`` (the config and its runs), ``measure`` (each measurement), `
 machine record, the memory sampler, the timer), ``report`` (RESULTS.md, scaling.png); this one
 holds the full run, the 10^6 job and the command line.
 
-The process splits the host into one XLA device per core (``--xla_force_host_platform_device_count``)
-before importing jax, so that the sharded rows can use every core; the vmap rows run on device 0.
-Like ``clx run``, it sets ``--xla_cpu_multi_thread_eigen=false`` (see clx.experiments.configure_xla_cpu).
+Like ``clx run``, the process splits the host into one XLA device per core before jax's backend
+starts (``clx.experiments.split_host_devices``), so that the sharded rows can use every core (the
+vmap rows run on device 0), and sets ``--xla_cpu_multi_thread_eigen=false``
+(``clx.experiments.configure_xla_cpu``).
 """
 
 from __future__ import annotations
@@ -34,15 +35,17 @@ from __future__ import annotations
 import os
 import sys
 
-if "jax" not in sys.modules:
-    _flags = os.environ.get("XLA_FLAGS", "")
-    if "xla_force_host_platform_device_count" not in _flags and os.environ.get("CLX_BENCH_DEVICES", "auto") != "1":
-        count = os.environ.get("CLX_BENCH_DEVICES", "auto")
-        count = str(os.cpu_count() or 1) if count == "auto" else count
-        _flags = os.environ["XLA_FLAGS"] = f"{_flags} --xla_force_host_platform_device_count={count}".strip()
-    if "xla_cpu_multi_thread_eigen" not in _flags:  # as clx run does (clx.experiments.configure_xla_cpu)
-        os.environ["XLA_FLAGS"] = f"{_flags} --xla_cpu_multi_thread_eigen=false".strip()
 os.environ.setdefault("JAX_ENABLE_X64", "1")
+
+import clx.experiments as _ex  # noqa: E402 (imports jax; its backend starts later, after the flags below)
+
+# As `clx run` sets up XLA:CPU: one device per core (CLX_BENCH_DEVICES: "auto", as clx run's
+# CLX_HOST_DEVICES; N for N; 1 for one), and the single-threaded Eigen pool. Neither changes a
+# backend that has already started (the benchmark imported by a test).
+_devices = os.environ.get("CLX_BENCH_DEVICES", "auto")
+if _devices != "1":
+    _ex.split_host_devices(None if _devices == "auto" else int(_devices))
+_ex.configure_xla_cpu()
 
 import argparse  # noqa: E402
 import datetime  # noqa: E402

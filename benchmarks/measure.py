@@ -115,16 +115,16 @@ def bench_ceiling(x: dict, n: int, device, n_acc: int, clx_finals: np.ndarray | 
 
     tried = []
     chosen = None
-    steps = (h,) if h is not None else (0.004, 0.0035, 0.003, 0.0025, 0.002, 0.0016, 0.00125, 0.001, 0.0008, 0.0006,
-                                        0.0004, 0.0003)
     given = h is not None
-    for h in steps:
-        err = float(np.max(np.abs(state_vector(rk4_batch(h)(xa)) - ref)))
+    candidates = (h,) if given else (0.004, 0.0035, 0.003, 0.0025, 0.002, 0.0016, 0.00125, 0.001, 0.0008, 0.0006,
+                                     0.0004, 0.0003)
+    for step in candidates:
+        err = float(np.max(np.abs(state_vector(rk4_batch(step)(xa)) - ref)))
         err = err if np.isfinite(err) else float("inf")
-        tried.append(dict(h=h, steps=num_steps(stack, T1, h), max_abs_error=err))
-        say(f"  RK4 h = {h}: final error {err:.3g} (clx at rtol 1e-6: {clx_err:.3g})")
+        tried.append(dict(h=step, steps=num_steps(stack, T1, step), max_abs_error=err))
+        say(f"  RK4 h = {step}: final error {err:.3g} (clx at rtol 1e-6: {clx_err:.3g})")
         if err <= clx_err:
-            chosen = h
+            chosen = step
             break
     if chosen is None:
         chosen = tried[-1]["h"]

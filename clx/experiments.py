@@ -17,7 +17,7 @@ measurement, ``shard_batch`` / ``sharded_vmap`` split a batch over a host's devi
 from ._cache import cache_dir as cache_dir, enable_compilation_cache as enable_compilation_cache
 from ._experiment.errors import ConfigError as ConfigError
 from ._experiment.histograms import histogram_quantiles as histogram_quantiles
-from ._experiment.jax_setup import configure_xla_cpu as configure_xla_cpu
+from ._experiment.jax_setup import configure_xla_cpu as configure_xla_cpu, split_host_devices as split_host_devices
 from ._experiment.loading import load_config as load_config
 from ._experiment.measure import batch_function as batch_function, measure_sample as measure_sample
 from ._experiment.merge import Results as Results, load as load, merge_results as merge_results
