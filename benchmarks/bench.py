@@ -262,8 +262,9 @@ def parser() -> argparse.ArgumentParser:
                    "they do not depend on the machine)")
     p.add_argument("--ceiling-h", type=float, default=None, help="the RK4 ceiling's step, given instead of searched "
                    "for (the search compiles one program per step tried)")
-    p.add_argument("--alt-solvers", default="tsit5,rodas5", help="solvers of the extra FSFB rows, comma-separated "
-                   "(clx.SOLVERS; the default rows use clx's default, \"auto\": kencarp5 for FSFB)")
+    p.add_argument("--alt-solvers", default="tsit5,rodas5,rodas5p,rodas5p_dense", help="solvers of the extra FSFB rows, comma-separated "
+                   "(clx.SOLVERS, or rodas5_dense / rodas5p_dense: Rodas5 on the dense Jacobian; the default rows "
+                   "use clx's default, \"auto\": kencarp5 for FSFB)")
     p.add_argument("--alt-sizes", default="256,4096", help="FSFB batch sizes also run with each --alt-solvers entry")
     p.add_argument("--peer-runs", type=int, default=32, help="runs of each numba+scipy peer (split over the cores)")
     p.add_argument("--quick", action="store_true", help="smoke test: small sizes, written to a temporary folder")

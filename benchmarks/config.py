@@ -35,6 +35,16 @@ def setup(controller: str = "FSFB"):
     return traj, stack, ctrl
 
 
+def solver_of(name):
+    """A solver name of ``clx.SOLVERS``, or ``"rodas5_dense"`` / ``"rodas5p_dense"``: Rodas5 on the
+    whole dense Jacobian (``clx.Rodas5(structured=False)``), the comparison for its structured path."""
+    import clx
+
+    if isinstance(name, str) and name.endswith("_dense"):
+        return clx.Rodas5(variant=name.removesuffix("_dense"), structured=False)
+    return name
+
+
 def one_run_fn(controller: str = "FSFB", *, rtol=RTOL, atol=ATOL, max_steps=100_000, full_state=False, solver=None,
                gains=None, t1=T1):
     """``(q0, theta) -> final state summary`` of one clx run (traceable). ``solver``: a name in
@@ -50,7 +60,7 @@ def one_run_fn(controller: str = "FSFB", *, rtol=RTOL, atol=ATOL, max_steps=100_
     def run(q0, theta):
         system = clx.systems.TwoLinkPlanar(theta=theta)
         sol = clx.simulate(system, ctrl, traj, stack, q0=q0, theta_hat0=jnp.zeros(5), t1=t1, n_save=2,
-                           rtol=rtol, atol=atol, max_steps=max_steps, solver=solver)
+                           rtol=rtol, atol=atol, max_steps=max_steps, solver=solver_of(solver))
         out = dict(q=sol.q[-1], dq=sol.dq[-1], theta_hat=sol.theta_hat[-1], status=sol.status, num_steps=sol.num_steps)
         if full_state:
             out["final_state"] = sol.final_state

@@ -25,6 +25,7 @@ from ._solver import (
     phi_functions as phi_functions,
 )
 from ._rosenbrock import Rodas5 as Rodas5
+from ._jacobian_pattern import jacobian_pattern as jacobian_pattern
 from ._stack import (
     CLTerm as CLTerm,
     Refresh as Refresh,

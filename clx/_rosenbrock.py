@@ -5,7 +5,7 @@ implicitly; the rest of the loop stays explicit and sets their step (the arm's f
 gradient term's coupling ``Gamma Y_d^T r`` at large ``Gamma``, the damping ``v_r`` at large
 ``k_n``). A Rosenbrock method linearises the whole vector field once per step,
 ``J = df/dy (t0, y0)`` and ``f_t = df/dt (t0, y0)`` by forward-mode autodiff (one
-``jax.linearize`` and ``size(y) + 1`` tangents), and solves each stage with the same
+``jax.linearize`` and at most ``size(y) + 1`` tangents), and solves each stage with the same
 ``W = I - h gamma J``. It is L-stable in every mode, needs no structure from the controller (a
 user's own law runs on it as it is), and has no Newton iteration.
 
@@ -20,10 +20,19 @@ Di Marzo's Rodas5 (1993; ``variant="rodas5"``) and Steinebach's Rodas5P (2023, t
 moderate tolerances, ``variant="rodas5p"``), eight stages, order 5(4), both stiffly accurate.
 The coefficients below are the published ones.
 
-Cost of a step: eight evaluations of ``f``, the linearisation with ``size(y) + 1`` tangents, one
-``size(y) x size(y)`` inverse (``_linalg.inv_unpivoted``, no LAPACK) and eight products with it.
-Measured (FSFB, 21 states, ``vmap`` of 1024 runs, one core): ~24 us a step against KenCarp5's
-~2.9 us, of which the linearisation is ~8 us and the inverse ~13 us (benchmarks/notes.md).
+The Jacobian's structure is read once per trace (``clx.jacobian_pattern``, from the jaxpr of the
+vector field's jvp: no values, no sampling) and used twice (``_block_solve``): columns that share
+no row are taken in one tangent, and ``W`` is solved block by block in block lower-triangular
+order. For FSFB's 21 states that is 10 tangents instead of 21 and one 9 x 9 inverse (``q``,
+``q'``, ``theta_hat``) with 12 divisions (the filters, which feed nothing back) instead of a
+21 x 21 inverse. ``structured=False`` takes the whole dense matrix (the same numbers to
+round-off; for comparison).
+
+Cost of a step: eight evaluations of ``f``, the linearisation with one tangent per colour plus
+``f_t``, the blocks' inverses (``_linalg.inv_unpivoted``, no LAPACK) and eight block solves.
+Measured (FSFB, ``vmap`` of 1024 runs, one core, the step alone in a loop): 3.4-3.7 us on the
+pattern against 12-14 us on the dense matrix; in a whole run with the adaptive loop, ~6 us a step
+against KenCarp5's ~2.2 us (benchmarks/notes.md, eighth round).
 """
 
 from typing import ClassVar
@@ -32,9 +41,11 @@ import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax.flatten_util import ravel_pytree
 
-from . import _linalg as linalg
+from . import _block_solve as block_solve
+from ._jacobian_pattern import jacobian_pattern
 
 # gamma, c_2..c_5, d_1..d_5, a (rows 2..6), C (rows 2..8)
 _TABLEAUS = {
@@ -85,9 +96,12 @@ class Rodas5(diffrax.AbstractAdaptiveSolver):
     """Rosenbrock 5(4), stiffly accurate, with the full Jacobian by forward-mode autodiff at each
     step's start (``clx.SOLVERS`` name ``"rodas5"``; ``variant="rodas5p"`` for Steinebach's
     coefficients). For any vector field; needs no ``cl_gain``. ``jit``, ``vmap`` and ``grad``
-    compose (the gradient goes through ``J`` too: a second derivative of the vector field)."""
+    compose (the gradient goes through ``J`` too: a second derivative of the vector field).
+    ``structured`` (default): take the Jacobian and solve ``W`` along the vector field's structural
+    pattern; ``False``: the whole dense matrix, one tangent per state."""
 
     variant: str = eqx.field(static=True, default="rodas5")
+    structured: bool = eqx.field(static=True, default=True)
 
     term_structure: ClassVar = diffrax.AbstractTerm
     interpolation_cls: ClassVar = diffrax.LocalLinearInterpolation
@@ -115,21 +129,33 @@ class Rodas5(diffrax.AbstractAdaptiveSolver):
         z0, unravel = ravel_pytree(y0)
         m = z0.shape[0]
 
-        def f(t, z):
-            return ravel_pytree(terms.vf(t, unravel(z), args))[0]
+        if self.structured:
+            pattern = jacobian_pattern(lambda z: ravel_pytree(terms.vf(t0, unravel(z), args))[0], z0)
+        else:
+            pattern = np.ones((m, m), bool)
+        plan = block_solve.plan_from_pattern(pattern)
+        order, back = plan.order, plan.inverse_order
 
+        # The stages run in the plan's order, in which W is block lower-triangular: ``take`` is
+        # slices, which XLA folds into the ravel.
+        def f(t, zp):
+            return block_solve.take(ravel_pytree(terms.vf(t, unravel(block_solve.take(zp, back)), args))[0], order)
+
+        z0 = block_solve.take(z0, order)
         hg = h * gamma
         f0, tangent = jax.linearize(f, t0, z0)
-        # One batch of tangents: the m columns of J, then f_t.
-        dts = jnp.concatenate([jnp.zeros(m, z0.dtype), jnp.ones(1, z0.dtype)]).astype(jnp.result_type(t0))
-        dzs = jnp.concatenate([jnp.eye(m, dtype=z0.dtype), jnp.zeros((1, m), z0.dtype)])
+        # One batch of tangents: the Jacobian's columns (summed by colour), then f_t.
+        seeds = plan.seeds(z0.dtype)
+        k = seeds.shape[0]
+        dts = jnp.concatenate([jnp.zeros(k, z0.dtype), jnp.ones(1, z0.dtype)]).astype(jnp.result_type(t0))
+        dzs = jnp.concatenate([seeds, jnp.zeros((1, m), z0.dtype)])
         columns = jax.vmap(tangent)(dts, dzs)
-        J, f_t = columns[:m].T, columns[m]
-        W_inv = linalg.inv_unpivoted(jnp.eye(m, dtype=z0.dtype) - hg * J)
+        f_t = columns[k]
+        factors = block_solve.factor(plan, plan.jacobian(columns[:k]), hg)
 
         def solve(rhs):
             """``(I / (h gamma) - J)^-1 rhs``."""
-            return hg * (W_inv @ rhs)
+            return hg * factors.solve(rhs)
 
         c, d, a, C = (0.0, *tab["c"], 1.0, 1.0, 1.0), tab["d"], tab["a"], tab["C"]
         # h = 0 in a finished run's lanes of a vmapped loop: 0 there, not inf * 0 (NaN in reverse mode)
@@ -148,8 +174,8 @@ class Rodas5(diffrax.AbstractAdaptiveSolver):
                 rhs = rhs + (h * d[i]) * f_t
             ks.append(solve(rhs))
         z1 = z + ks[-1]
-        y1 = unravel(z1)
+        y1 = unravel(block_solve.take(z1, back))
         # A zero pivot (the elimination does not pivot) makes the step non-finite, which the
         # step-size controller rejects; at a smaller h, W is nearer I.
-        y_error = unravel(ks[-1])
+        y_error = unravel(block_solve.take(ks[-1], back))
         return y1, y_error, dict(y0=y0, y1=y1), None, diffrax.RESULTS.successful

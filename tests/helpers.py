@@ -49,6 +49,19 @@ def check_system_properties(system, count=64, seed=0, atol=1e-10):
     np.testing.assert_allclose(out["sl"], 0, atol=atol, err_msg="Slotine-Li regressor wrong")
 
 
+def all_controllers():
+    """The paper's three laws and the three baselines at their default gains, by name."""
+    model = clx.systems.TwoLinkPlanar()
+    return {
+        "FSFB": clx.controllers.FSFB(),
+        "OFBGradient": clx.controllers.OFBGradient(),
+        "OFBComposite": clx.controllers.OFBComposite(),
+        "NoCL": clx.controllers.NoCL(),
+        "SlotineLi": clx.controllers.SlotineLi(model=model, k_theta=1.0),
+        "ICL": clx.controllers.ICL(model=model),
+    }
+
+
 def default_setup():
     system = clx.systems.TwoLinkPlanar()
     traj = clx.trajectories.SinusoidRamp()

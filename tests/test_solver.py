@@ -13,7 +13,7 @@ import pytest
 import scipy.linalg
 
 import clx
-from helpers import AbstractEstimateStateLaw, default_setup
+from helpers import AbstractEstimateStateLaw, all_controllers, default_setup
 
 G = jnp.array([[2.0, 0.3, 0.0], [0.3, 1.0, 0.1], [0.0, 0.1, 0.5]])
 A = jnp.array([[5.0, 1.0, 0.0], [1.0, 2.0, 0.5], [0.0, 0.5, 1.0]])
@@ -113,18 +113,6 @@ def test_phi_functions_match_the_exponential_of_an_augmented_matrix():
         np.testing.assert_allclose(row, expected, rtol=1e-12, atol=1e-300, err_msg=f"z = {z}")
 
 
-def _controllers():
-    model = clx.systems.TwoLinkPlanar()
-    return {
-        "FSFB": clx.controllers.FSFB(),
-        "OFBGradient": clx.controllers.OFBGradient(),
-        "OFBComposite": clx.controllers.OFBComposite(),
-        "NoCL": clx.controllers.NoCL(),
-        "SlotineLi": clx.controllers.SlotineLi(model=model, k_theta=1.0),
-        "ICL": clx.controllers.ICL(model=model),
-    }
-
-
 def _run(ctrl, solver, t1=6.0, rtol=1e-10, q0=(0.4, -0.3), **kw):
     system, traj, stack = default_setup()
     return clx.simulate(system, ctrl, traj, stack, q0=jnp.array(q0), theta_hat0=jnp.zeros(5), t1=t1, n_save=7,
@@ -138,7 +126,7 @@ def _run(ctrl, solver, t1=6.0, rtol=1e-10, q0=(0.4, -0.3), **kw):
              pytest.param("SlotineLi", marks=pytest.mark.slow), pytest.param("ICL", marks=pytest.mark.slow)]
 )
 def test_agrees_with_tsit5_at_tight_tolerance(name, solver):
-    ctrl = _controllers()[name]
+    ctrl = all_controllers()[name]
     ref = _run(ctrl, "tsit5")
     sol = _run(ctrl, solver)
     assert int(sol.status) == int(ref.status) == 0
@@ -191,7 +179,7 @@ def test_the_default_solver_is_kencarp5_where_the_law_exposes_its_cl_block_else_
     """The default (``"auto"``) run is the named solver's run, step for step; a law without
     ``cl_gain``, or with a concrete ``k_theta = 0``, stays on Tsit5."""
     model = clx.systems.TwoLinkPlanar()
-    ctrl = {**_controllers(), "PDOnly": _PDOnly(), "SlotineLi_k0": clx.controllers.SlotineLi(model=model, k_theta=0.0)}[name]
+    ctrl = {**all_controllers(), "PDOnly": _PDOnly(), "SlotineLi_k0": clx.controllers.SlotineLi(model=model, k_theta=0.0)}[name]
     auto, named = _run(ctrl, None, t1=1.0, rtol=1e-6), _run(ctrl, expected, t1=1.0, rtol=1e-6)
     assert clx.DEFAULT_SOLVER == "auto"
     assert int(auto.num_steps) == int(named.num_steps)
