@@ -3,6 +3,8 @@ non-zeros of ``jax.jacfwd`` at random points, and the block plan Rodas5 builds o
 block lower-triangular order, solves) against numpy's dense solve; Rodas5 on the pattern against
 Rodas5 on the whole dense matrix."""
 
+import pathlib
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -206,3 +208,13 @@ def test_rodas5_on_the_pattern_agrees_with_rodas5_on_the_dense_matrix(name):
     assert int(a.status) == int(b.status) == 0 and int(a.num_steps) == int(b.num_steps)
     for field in ("q", "dq", "theta_hat", "tau"):
         np.testing.assert_allclose(getattr(a, field), getattr(b, field), rtol=0, atol=1e-10, err_msg=field)
+
+
+def test_the_docs_example_prints_fsfbs_pattern(capsys):
+    """docs/controllers.md's example runs as written and prints the pattern the tests above check."""
+    text = (pathlib.Path(__file__).parents[1] / "docs" / "controllers.md").read_text()
+    start = text.index("```python", text.index("To see what it finds for your law")) + len("```python")
+    exec(compile(text[start:text.index("```", start)], "docs/controllers.md", "exec"), {})
+    printed = np.array([[int(c) for c in line.strip(" []").split()] for line in capsys.readouterr().out.strip().splitlines()])
+    fun, m = _closed_loop(clx.controllers.FSFB())
+    np.testing.assert_array_equal(printed, clx.jacobian_pattern(fun, jnp.zeros(m)).astype(int))
