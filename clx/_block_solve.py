@@ -4,8 +4,9 @@ one), and ``W = I - c J`` solved block by block in block lower-triangular order.
 
 The plan is made once per trace from the pattern alone (numpy, static):
 
-- **Colours.** Columns whose patterns share no row are summed into one tangent (greedy colouring,
-  Curtis, Powell and Reid 1974): ``J[i, j] = T[colour[j], i]`` wherever ``pattern[i, j]``.
+- **Colours.** Columns whose patterns share no row are summed into one tangent (Curtis, Powell and
+  Reid's grouping, 1974, here by greedy colouring, densest columns first):
+  ``J[i, j] = T[colour[j], i]`` wherever ``pattern[i, j]``.
 - **Blocks.** The strongly connected components of the dependence graph (``i`` depends on ``j``
   where ``pattern[i, j]``), ordered by level (a component's level is one more than the highest
   level it depends on). In that order ``W`` is block lower-triangular, and the components of one
@@ -137,7 +138,7 @@ def take(x: Float[Array, " m"], index: np.ndarray) -> Float[Array, " k"]:
         return x[:0]
     breaks = np.nonzero(np.diff(index) != 1)[0] + 1
     runs = np.split(index, breaks)
-    if len(runs) > len(index) // 2:
+    if len(runs) > max(1, len(index) // 2):
         return x[index]
     parts = [x[r[0]:r[-1] + 1] for r in runs]
     return parts[0] if len(parts) == 1 else jnp.concatenate(parts)
@@ -173,7 +174,8 @@ def factor(plan: BlockPlan, J: Float[Array, "m m"], c) -> Factors:
     cJ = c * J
     inverses, reciprocals = [], []
     for level in plan.levels:
-        inverses.append(tuple(linalg.inv_unpivoted(jnp.eye(e - s, dtype=J.dtype) - cJ[s:e, s:e]) for s, e in level.blocks))
+        inverses.append(tuple(linalg.inv_unpivoted(jnp.eye(e - s, dtype=J.dtype) - cJ[s:e, s:e])
+                              for s, e in level.blocks))
         s, e = level.singles
         reciprocals.append(None if e == s else 1.0 / (1.0 - jnp.diagonal(cJ)[s:e]))
     return Factors(plan=plan, cJ=cJ, block_inverses=tuple(inverses), single_reciprocals=tuple(reciprocals))

@@ -1,6 +1,6 @@
 """The structural sparsity pattern of a vector field's Jacobian, read at trace time from the jaxpr
 of its Jacobian-vector product: ``pattern[i, j]`` is ``False`` only where output ``i`` cannot depend
-on input ``j`` whatever the values (no evaluation, no sampling).
+on input ``j`` at any input (no sampling; only integer index arithmetic on constants is evaluated).
 
 How: the jvp's jaxpr is interpreted once on dependence sets instead of numbers. Each value's
 dependence is a boolean array ``shape + (m,)`` (element by element, on which of the ``m`` input
@@ -9,9 +9,11 @@ rules for the operations a vector field's tangent goes through (arithmetic, slic
 ``dot_general``, reductions, nested ``jit``s; ``gather``, ``scatter`` and dynamic slices whose
 indices are known at trace time, computed from the literals and constants; ``scan`` and ``while``
 by a fixed point); any other operation is treated as if each output element depended on every
-input element it is given (an over-approximation, never an omission). Products are read by
-structure, not value: ``0 * x`` with a traced or constant zero still counts. So the pattern may have more entries than the Jacobian's
-non-zeros, never fewer: a solver that skips its ``False`` entries computes the same Jacobian.
+input element it is given (an over-approximation, never an omission); a jaxpr that moves values
+through references gives the full pattern. Products are read by structure, not value: ``0 * x``
+with a traced or constant zero still counts. So the pattern may have more entries than the
+Jacobian's non-zeros, never fewer: a solver that skips its ``False`` entries computes the same
+Jacobian.
 
 Used by ``Rodas5`` to take only the Jacobian's coloured columns and to solve its linear systems
 block by block (``_block_solve``).
@@ -128,9 +130,14 @@ def _dot_general(eqn, deps, m):
     return [out]
 
 
+CALLS = frozenset("pjit jit closed_call core_call checkpoint remat custom_jvp_call custom_vjp_call".split())
+
+
 def _sub_jaxpr(eqn):
-    """The called jaxpr of a call-like operation (``jit``, ``custom_jvp_call``, ``remat``, ...) when it
-    maps the operation's operands to its results one for one."""
+    """The called jaxpr and its constants of a call (``jit``, ``custom_jvp_call``, ``checkpoint``, ...)
+    that maps the operation's operands to its results one for one; None for anything else."""
+    if eqn.primitive.name not in CALLS:
+        return None
     for key in ("jaxpr", "call_jaxpr", "fun_jaxpr"):
         sub = eqn.params.get(key)
         if sub is None:
@@ -154,13 +161,14 @@ def _same(a, b):
 
 
 def _fixed_point(body, consts, carry, extra, m):
-    """Dependence of a loop body's carry (and other outputs) at its fixed point: ``carry`` grows
-    monotonically until an iteration adds nothing (at most every element of every input)."""
+    """A loop body's outputs at the fixed point of its carry, and that carry (the initial carry's
+    dependences with every iteration's: what the loop returns after any number of iterations, none
+    included). The carry grows monotonically until an iteration adds nothing."""
     while True:
         outs = interpret(body.jaxpr, [*consts, *carry, *extra], m, body.consts)
         grown = [_or(c, o) for c, o in zip(carry, outs[: len(carry)])]
         if all(_same(a, b) for a, b in zip(grown, carry)):
-            return outs
+            return outs, carry
         carry = grown
 
 
@@ -169,13 +177,13 @@ def _loop_rule(eqn, deps, m):
     if name == "scan":
         nc, nk = p["num_consts"], p["num_carry"]
         xs = [None if d is None else d.any(axis=0) for d in deps[nc + nk:]]
-        outs = _fixed_point(p["jaxpr"], deps[:nc], deps[nc:nc + nk], xs, m)
+        outs, carry = _fixed_point(p["jaxpr"], deps[:nc], deps[nc:nc + nk], xs, m)
         ys = [None if o is None else np.broadcast_to(o, _shape(v) + (m,)).copy()
               for o, v in zip(outs[nk:], eqn.outvars[nk:])]
-        return [*outs[:nk], *ys]
+        return [*(outs[:nk] if p["length"] > 0 else carry), *ys]  # a scan of length >= 1 returns a body output
     if name == "while":
         cn, bn = p["cond_nconsts"], p["body_nconsts"]
-        return _fixed_point(p["body_jaxpr"], deps[cn:cn + bn], deps[cn + bn:], [], m)
+        return _fixed_point(p["body_jaxpr"], deps[cn:cn + bn], deps[cn + bn:], [], m)[1]  # may run zero times
     if name == "cond":
         outs = [None] * len(eqn.outvars)
         for branch in p["branches"]:
@@ -202,7 +210,9 @@ def _rule(eqn, deps, m, known):
         for i, axis in enumerate(dims):
             shape[axis] = d.shape[i]
         return [np.broadcast_to(d.reshape(tuple(shape) + (m,)), tuple(p["shape"]) + (m,)).copy()]
-    if name == "reshape":
+    if name == "reshape":  # ``dimensions``: transpose first (JAX's jvp of a generic reduce emits it)
+        if p.get("dimensions") is not None:
+            d = np.transpose(d, (*p["dimensions"], d.ndim - 1))
         return [d.reshape(out_shapes[0] + (m,))]
     if name == "squeeze":
         return [d.reshape(out_shapes[0] + (m,))]
@@ -260,10 +270,24 @@ def _rule(eqn, deps, m, known):
 
 
 KNOWN_MAX_SIZE = 4096  # values computed at trace time (index arithmetic) up to this many elements
+HARMLESS_EFFECTS = ("Debug", "IO", "Callback", "Ordered")  # effects that move no value between operations
+
+
+class Unreadable(Exception):
+    """The jaxpr moves values through state (references) the interpreter does not follow."""
+
+
+def _check_effects(eqn):
+    for effect in eqn.effects:
+        if not any(word in type(effect).__name__ for word in HARMLESS_EFFECTS):
+            raise Unreadable(f"{eqn.primitive.name}: {type(effect).__name__}")
 
 
 def _evaluate(eqn, values):
-    """The outputs of an operation on known values, or None (too large, or it failed)."""
+    """The outputs of an operation on known values, or None: only integer and boolean results (index
+    arithmetic), without effects, up to ``KNOWN_MAX_SIZE`` elements."""
+    if eqn.effects or not all(np.issubdtype(v.aval.dtype, np.integer) or v.aval.dtype == bool for v in eqn.outvars):
+        return None
     if sum(int(np.prod(_shape(v))) for v in eqn.outvars) > KNOWN_MAX_SIZE:
         return None
     try:
@@ -294,6 +318,7 @@ def interpret(jaxpr, in_deps: list, m: int, consts=(), in_values=None) -> list:
         return np.asarray(v.val) if hasattr(v, "val") else values.get(v)
 
     for eqn in jaxpr.eqns:
+        _check_effects(eqn)
         deps = [read(v) for v in eqn.invars]
         if all(d is None for d in deps):
             operands = [known(v) for v in eqn.invars]
@@ -307,10 +332,15 @@ def interpret(jaxpr, in_deps: list, m: int, consts=(), in_values=None) -> list:
 
 
 def jacobian_pattern(fun, z: Float[Array, " m"]) -> np.ndarray:
-    """Boolean ``(k, m)`` structural pattern of ``d fun / d z`` for ``fun: (m,) -> (k,)`` at any
-    ``z`` of ``z``'s shape (``z`` may be a tracer: only its shape and dtype are read)."""
+    """Boolean ``(k, m)`` structural pattern of ``d fun / d z`` for ``fun: (m,) -> (k,)``, valid at
+    every ``z`` (only ``z``'s shape and dtype are read; ``z`` may be a tracer). What ``fun`` closes
+    over is held fixed: a concrete closed-over value may resolve an index, a traced one does not. A
+    jaxpr that moves values through references gives the full pattern."""
     (m,) = z.shape
-    closed = jax.make_jaxpr(lambda dz: jax.jvp(fun, (z,), (dz,))[1])(z)
-    (out,) = interpret(closed.jaxpr, [np.eye(m, dtype=bool)], m, closed.consts)
+    closed = jax.make_jaxpr(lambda z, dz: jax.jvp(fun, (z,), (dz,))[1])(z, z)
     k = int(np.prod(_shape(closed.jaxpr.outvars[0])))
+    try:
+        (out,) = interpret(closed.jaxpr, [None, np.eye(m, dtype=bool)], m, closed.consts)
+    except Unreadable:
+        return np.ones((k, m), bool)
     return np.zeros((k, m), bool) if out is None else out.reshape(k, m)

@@ -93,8 +93,8 @@ VARIANTS = tuple(_TABLEAUS)
 
 
 class Rodas5(diffrax.AbstractAdaptiveSolver):
-    """Rosenbrock 5(4), stiffly accurate, with the full Jacobian by forward-mode autodiff at each
-    step's start (``clx.SOLVERS`` name ``"rodas5"``; ``variant="rodas5p"`` for Steinebach's
+    """Rosenbrock 5(4), stiffly accurate, with the whole loop's Jacobian by forward-mode autodiff at
+    each step's start (``clx.SOLVERS`` name ``"rodas5"``; ``variant="rodas5p"`` for Steinebach's
     coefficients). For any vector field; needs no ``cl_gain``. ``jit``, ``vmap`` and ``grad``
     compose (the gradient goes through ``J`` too: a second derivative of the vector field).
     ``structured`` (default): take the Jacobian and solve ``W`` along the vector field's structural
@@ -136,8 +136,8 @@ class Rodas5(diffrax.AbstractAdaptiveSolver):
         plan = block_solve.plan_from_pattern(pattern)
         order, back = plan.order, plan.inverse_order
 
-        # The stages run in the plan's order, in which W is block lower-triangular: ``take`` is
-        # slices, which XLA folds into the ravel.
+        # The stages run in the plan's order, in which W is block lower-triangular (``take``: slices
+        # of the permutation's contiguous runs, a gather if it has many).
         def f(t, zp):
             return block_solve.take(ravel_pytree(terms.vf(t, unravel(block_solve.take(zp, back)), args))[0], order)
 

@@ -16,7 +16,7 @@ from clx import _block_solve as bs
 from helpers import all_controllers, default_setup, some_cl_term
 
 
-def _nonzeros(fun, m, points=4, seed=0):
+def _nonzeros(fun, m, points=8, seed=0):
     """Union over random points of where ``jacfwd(fun)`` is non-zero."""
     keys = jax.random.split(jax.random.PRNGKey(seed), points)
     jac = jax.jit(jax.jacfwd(fun))
@@ -80,6 +80,47 @@ def test_loops_are_read_to_their_fixed_point():
     np.testing.assert_array_equal(pattern[exact], nonzero[exact])
 
 
+def test_while_loops_and_transposing_reshapes_keep_every_dependence():
+    """A ``while`` whose trip count depends on the input (zero trips included) returns its initial
+    carry's dependences too; ``reshape`` with ``dimensions`` transposes first (JAX's jvp of a generic
+    ``lax.reduce`` emits it)."""
+    def count_down(z):
+        _, w = jax.lax.while_loop(lambda c: c[0] > 0, lambda c: (c[0] - 1.0, jnp.sin(c[0]) * jnp.ones(3)),
+                                  (jnp.floor(z[0]), z[1:4]))
+        return w  # z[1:4] after no trip, a function of z[0] after any
+
+    def reshaped(z):
+        m = z.reshape(2, 3)
+        return jnp.concatenate([jax.lax.reshape(m, (6,), (1, 0)) * jnp.arange(1.0, 7.0),
+                                jax.lax.reduce(m, 0.0, lambda a, b: a * jnp.cos(b) + b, (1,))])
+
+    for fun, m in ((count_down, 4), (reshaped, 6)):
+        pattern = clx.jacobian_pattern(fun, jnp.zeros(m))
+        assert np.all(pattern >= _nonzeros(fun, m)), fun.__name__
+    zero_trips = clx.jacobian_pattern(count_down, jnp.zeros(4))  # at z = 0 the loop never runs
+    assert np.all(zero_trips[:, 1:] >= np.eye(3, dtype=bool))
+
+
+def test_the_pattern_holds_at_every_input_not_only_the_one_given():
+    """Only ``z``'s shape is read: the permutation ``sort`` applies, known at this ``z``, is not folded
+    in; inside ``jit`` (a traced ``z``, as Rodas5 calls it) the pattern is the same."""
+    z = jnp.array([3.0, 1.0, 2.0, 6.0, 5.0, 4.0])
+    pattern = clx.jacobian_pattern(jnp.sort, z)
+    assert np.all(pattern >= _nonzeros(jnp.sort, 6))
+    seen = []
+    jax.jit(lambda z: seen.append(clx.jacobian_pattern(_matrices, z)) or z)(z)
+    np.testing.assert_array_equal(seen[0], clx.jacobian_pattern(_matrices, jnp.zeros(6)))
+
+
+def test_values_moved_through_references_give_the_full_pattern():
+    def through_a_reference(z):
+        ref = jax.new_ref(jnp.zeros(3))
+        ref[...] = z[:3] * 2.0
+        return ref[...]
+
+    np.testing.assert_array_equal(clx.jacobian_pattern(through_a_reference, jnp.zeros(4)), np.ones((3, 4), bool))
+
+
 def test_an_operation_without_a_rule_gets_every_dependence_it_could_have():
     def fun(z):
         M = jnp.array([[2.0, 0.5], [0.5, 3.0]]) + jnp.diag(z[:2] ** 2)
@@ -96,9 +137,9 @@ def _closed_loop(ctrl, perturbation=None):
     system, traj, _ = default_setup()
     cl = some_cl_term(system, traj, ctrl.beta)
     q0 = jnp.array([0.2, -0.1])
+    des0 = clx.desired(system, traj, 0.0, ctrl.needs_regressor_rate)
     state = clx.ClosedLoopState(q=q0, dq=jnp.zeros(2), tau_f=jnp.zeros(2), Y_df=jnp.zeros((2, 5)),
-                                ctrl=ctrl.init(clx.measure(ctrl, q0, jnp.zeros(2)), clx.desired(system, traj, 0.0, ctrl.needs_regressor_rate),
-                                               jnp.zeros(5)))
+                                ctrl=ctrl.init(clx.measure(ctrl, q0, jnp.zeros(2)), des0, jnp.zeros(5)))
     z, unravel = ravel_pytree(state)
     args = (system, ctrl, traj, cl) + (() if perturbation is None else (perturbation,))
     return (lambda z: ravel_pytree(clx.closed_loop_vector_field(1.3, unravel(z), args))[0]), z.shape[0]
@@ -202,7 +243,8 @@ def test_rodas5_on_the_pattern_agrees_with_rodas5_on_the_dense_matrix(name):
 
     def run(structured):
         return clx.simulate(system, ctrl, traj, stack, q0=jnp.array([0.4, -0.3]), theta_hat0=jnp.zeros(5), t1=6.0,
-                            n_save=7, solver=clx.Rodas5(variant="rodas5p", structured=structured), rtol=1e-8, atol=1e-10)
+                            n_save=7, solver=clx.Rodas5(variant="rodas5p", structured=structured),
+                            rtol=1e-8, atol=1e-10)
 
     a, b = run(True), run(False)
     assert int(a.status) == int(b.status) == 0 and int(a.num_steps) == int(b.num_steps)
@@ -215,6 +257,7 @@ def test_the_docs_example_prints_fsfbs_pattern(capsys):
     text = (pathlib.Path(__file__).parents[1] / "docs" / "controllers.md").read_text()
     start = text.index("```python", text.index("To see what it finds for your law")) + len("```python")
     exec(compile(text[start:text.index("```", start)], "docs/controllers.md", "exec"), {})
-    printed = np.array([[int(c) for c in line.strip(" []").split()] for line in capsys.readouterr().out.strip().splitlines()])
+    lines = capsys.readouterr().out.strip().splitlines()
+    printed = np.array([[int(c) for c in line.strip(" []").split()] for line in lines])
     fun, m = _closed_loop(clx.controllers.FSFB())
     np.testing.assert_array_equal(printed, clx.jacobian_pattern(fun, jnp.zeros(m)).astype(int))
