@@ -21,7 +21,7 @@ moderate tolerances, ``variant="rodas5p"``), eight stages, order 5(4), both stif
 The coefficients below are the published ones.
 
 The Jacobian's structure is read once per trace (``clx.jacobian_pattern``, from the jaxpr of the
-vector field's jvp: no values, no sampling) and used twice (``_block_solve``): columns that share
+vector field's jvp, without sampling) and used twice (``_block_solve``): columns that share
 no row are taken in one tangent, and ``W`` is solved block by block in block lower-triangular
 order. For FSFB's 21 states that is 10 tangents instead of 21 and one 9 x 9 inverse (``q``,
 ``q'``, ``theta_hat``) with 12 divisions (the filters, which feed nothing back) instead of a

@@ -65,7 +65,8 @@ def test_cholesky_triangular_inverse_and_solves_match_lapack(m):
 
 @pytest.mark.parametrize("m", [*SIZES, 21])
 def test_unpivoted_inverse_matches_lapack_on_rosenbrock_like_matrices(m):
-    """``I - h gamma J`` for random ``J`` of growing ``h``: Rodas5's ``W`` (21 x 21 for the closed loop)."""
+    """``I - h gamma J`` for random ``J`` of growing ``h``: Rodas5's ``W`` blocks (9 x 9 for FSFB's
+    closed loop, 21 x 21 on its dense path)."""
     rng = np.random.default_rng(200 + m)
     for hg in (1e-3, 1e-1, 10.0):
         W = np.eye(m) - hg * rng.normal(size=(64, m, m))
