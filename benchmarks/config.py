@@ -46,7 +46,7 @@ def solver_of(name):
 
 
 def one_run_fn(controller: str = "FSFB", *, rtol=RTOL, atol=ATOL, max_steps=100_000, full_state=False, solver=None,
-               gains=None, t1=T1):
+               gains=None, t1=T1, n_save=2):
     """``(q0, theta) -> final state summary`` of one clx run (traceable). ``solver``: a name in
     ``clx.SOLVERS`` (``None``: clx's default); ``gains``: FSFB-style overrides (stiff cases)."""
     import jax.numpy as jnp
@@ -59,7 +59,7 @@ def one_run_fn(controller: str = "FSFB", *, rtol=RTOL, atol=ATOL, max_steps=100_
 
     def run(q0, theta):
         system = clx.systems.TwoLinkPlanar(theta=theta)
-        sol = clx.simulate(system, ctrl, traj, stack, q0=q0, theta_hat0=jnp.zeros(5), t1=t1, n_save=2,
+        sol = clx.simulate(system, ctrl, traj, stack, q0=q0, theta_hat0=jnp.zeros(5), t1=t1, n_save=n_save,
                            rtol=rtol, atol=atol, max_steps=max_steps, solver=solver_of(solver))
         out = dict(q=sol.q[-1], dq=sol.dq[-1], theta_hat=sol.theta_hat[-1], status=sol.status, num_steps=sol.num_steps)
         if full_state:

@@ -24,33 +24,22 @@ def main(argv=None) -> None:
     args = p.parse_args(argv)
 
     import jax
-    import jax.numpy as jnp
     import numpy as np
 
     jax.config.update("jax_enable_x64", True)
-    import clx
-    from benchmarks.config import ATOL, RTOL, T1, inputs, setup, solver_of
+    from benchmarks.config import batch_fn, inputs
     from benchmarks.machine import machine_info
 
     info = machine_info()
     print(f"{info['cpu']}, {info['cores']} cores, jax {info['versions']['jax']}, {args.law}, N = {args.n}, one device")
-    traj, stack, ctrl = setup(args.law)
     x = inputs(args.n)
     for name in args.solvers:
-        solver = solver_of(name)
-
-        def run(q0, theta):
-            sol = clx.simulate(clx.systems.TwoLinkPlanar(theta=theta), ctrl, traj, stack, q0=q0, theta_hat0=jnp.zeros(5),
-                               t1=T1, n_save=101, rtol=RTOL, atol=ATOL, solver=solver)
-            return sol.num_steps, sol.status
-
-        batch = jax.jit(jax.vmap(run))
-        compiled = batch.lower(x["q0"], x["theta"]).compile()
-        jax.block_until_ready(compiled(x["q0"], x["theta"]))
+        compiled = jax.jit(batch_fn(args.law, solver=name, n_save=101)).lower(x).compile()
+        jax.block_until_ready(compiled(x))
         t0 = time.perf_counter()
-        steps, status = jax.block_until_ready(compiled(x["q0"], x["theta"]))
+        out = jax.block_until_ready(compiled(x))
         wall = time.perf_counter() - t0
-        steps = np.asarray(steps)
+        steps, status = np.asarray(out["num_steps"]), out["status"]
         print(f"  {name:16s} {1e3 * wall / args.n:7.2f} ms/run  steps median {np.median(steps):.0f} max {steps.max()}  "
               f"{1e6 * wall / args.n / steps.max():.2f} us/step  ok {int(np.sum(np.asarray(status) == 0))}/{args.n}",
               flush=True)

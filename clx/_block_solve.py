@@ -32,10 +32,9 @@ from ._types import Array, Float
 def colour_columns(pattern: np.ndarray) -> np.ndarray:
     """A colour per column such that no two columns of one colour share a row of ``pattern``
     (greedy, densest columns first)."""
-    k, m = pattern.shape
-    colours = np.full(m, -1)
+    colours = np.full(pattern.shape[1], -1)
     rows_of = []  # rows already taken by each colour
-    for j in sorted(range(m), key=lambda j: -int(pattern[:, j].sum())):
+    for j in sorted(range(pattern.shape[1]), key=lambda j: -int(pattern[:, j].sum())):
         for c, taken in enumerate(rows_of):
             if not (taken & pattern[:, j]).any():
                 colours[j] = c

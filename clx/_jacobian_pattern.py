@@ -23,6 +23,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._misc import is_concrete
 from ._types import Array, Float
 
 ELEMENTWISE = frozenset("""
@@ -305,7 +306,7 @@ def interpret(jaxpr, in_deps: list, m: int, consts=(), in_values=None) -> list:
     env = dict(zip(jaxpr.invars, in_deps))
     values = {}
     for v, c in zip(jaxpr.constvars, consts):
-        if not isinstance(c, jax.core.Tracer):
+        if is_concrete(c):
             values[v] = np.asarray(c)
     for v, x in zip(jaxpr.invars, in_values or ()):
         if x is not None:

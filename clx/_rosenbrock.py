@@ -129,8 +129,11 @@ class Rodas5(diffrax.AbstractAdaptiveSolver):
         z0, unravel = ravel_pytree(y0)
         m = z0.shape[0]
 
+        def rate(t, z):
+            return ravel_pytree(terms.vf(t, unravel(z), args))[0]
+
         if self.structured:
-            pattern = jacobian_pattern(lambda z: ravel_pytree(terms.vf(t0, unravel(z), args))[0], z0)
+            pattern = jacobian_pattern(lambda z: rate(t0, z), z0)
         else:
             pattern = np.ones((m, m), bool)
         plan = block_solve.plan_from_pattern(pattern)
@@ -139,7 +142,7 @@ class Rodas5(diffrax.AbstractAdaptiveSolver):
         # The stages run in the plan's order, in which W is block lower-triangular (``take``: slices
         # of the permutation's contiguous runs, a gather if it has many).
         def f(t, zp):
-            return block_solve.take(ravel_pytree(terms.vf(t, unravel(block_solve.take(zp, back)), args))[0], order)
+            return block_solve.take(rate(t, block_solve.take(zp, back)), order)
 
         z0 = block_solve.take(z0, order)
         hg = h * gamma
