@@ -133,13 +133,15 @@ def full(args) -> dict:
 
     res["sharded"] = []
     if len(jax.devices()) > 1:
-        for n in shard_sizes:
-            say(f"clx vmap FSFB N = {n} sharded over {len(jax.devices())} devices")
-            r = bench_sharded("FSFB", x, n, repeats=1)
-            r.pop("out")
-            res["sharded"].append(r)
-            say(f"  compile {r['compile_s']:.1f} s, {r['wall_s']:.2f} s warm, {r['runs_per_s']:.1f} runs/s")
-            checkpoint()
+        for solver in [v for v in args.shard_solvers.split(",") if v]:
+            for n in shard_sizes:
+                say(f"clx vmap FSFB N = {n} sharded over {len(jax.devices())} devices, solver {solver}")
+                r = bench_sharded("FSFB", x, n, repeats=1, solver=None if solver == "default" else solver)
+                r.pop("out")
+                res["sharded"].append(r)
+                say(f"  compile {r['compile_s']:.1f} s, {r['wall_s']:.2f} s warm, {r['runs_per_s']:.1f} runs/s, "
+                    f"{r['steps_mean']:.0f} steps/run")
+                checkpoint()
 
     if not args.no_solvers:
         say(f"solvers: steps, accuracy and stiff cases ({args.acc_runs} runs)")
@@ -252,6 +254,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--sizes", default="1,16,256,4096,16384", help="FSFB batch sizes (one device)")
     p.add_argument("--other-sizes", default="1,16,256,1024", help="batch sizes for OFBGradient and OFBComposite")
     p.add_argument("--shard-sizes", default="4096,16384", help="FSFB batch sizes sharded over all devices")
+    p.add_argument("--shard-solvers", default="default,tsit5+lockstep,kencarp5+lockstep",
+                   help="solvers of the sharded rows, comma-separated (a '+lockstep' suffix: a lock-step batch)")
     p.add_argument("--scipy-runs", type=int, default=3)
     p.add_argument("--loop-runs", type=int, default=20)
     p.add_argument("--ceiling-n", type=int, default=4096)
@@ -262,9 +266,10 @@ def parser() -> argparse.ArgumentParser:
                    "they do not depend on the machine)")
     p.add_argument("--ceiling-h", type=float, default=None, help="the RK4 ceiling's step, given instead of searched "
                    "for (the search compiles one program per step tried)")
-    p.add_argument("--alt-solvers", default="tsit5,rodas5,rodas5p,rodas5p_dense", help="solvers of the extra FSFB rows, comma-separated "
-                   "(clx.SOLVERS, or rodas5_dense / rodas5p_dense: Rodas5 on the dense Jacobian; the default rows "
-                   "use clx's default, \"auto\": kencarp5 for FSFB)")
+    p.add_argument("--alt-solvers", default="tsit5,rodas5,rodas5p,rodas5p_dense,tsit5+lockstep,kencarp5+lockstep",
+                   help="solvers of the extra FSFB rows, comma-separated (clx.SOLVERS, or rodas5_dense / "
+                   "rodas5p_dense: Rodas5 on the dense Jacobian; a '+lockstep' suffix: a lock-step batch; the "
+                   "default rows use clx's default, \"auto\": kencarp5 for FSFB)")
     p.add_argument("--alt-sizes", default="256,4096", help="FSFB batch sizes also run with each --alt-solvers entry")
     p.add_argument("--peer-runs", type=int, default=32, help="runs of each numba+scipy peer (split over the cores)")
     p.add_argument("--quick", action="store_true", help="smoke test: small sizes, written to a temporary folder")

@@ -35,9 +35,13 @@ def setup(controller: str = "FSFB"):
     return traj, stack, ctrl
 
 
+LOCKSTEP = "+lockstep"
+
+
 def solver_of(name):
     """A solver name of ``clx.SOLVERS``, or ``"rodas5_dense"`` / ``"rodas5p_dense"``: Rodas5 on the
-    whole dense Jacobian (``clx.Rodas5(structured=False)``), the comparison for its structured path."""
+    whole dense Jacobian (``clx.Rodas5(structured=False)``), the comparison for its structured path.
+    A ``"+lockstep"`` suffix (``"tsit5+lockstep"``) is read by ``one_run_fn``, not here."""
     import clx
 
     if isinstance(name, str) and name.endswith("_dense"):
@@ -48,10 +52,16 @@ def solver_of(name):
 def one_run_fn(controller: str = "FSFB", *, rtol=RTOL, atol=ATOL, max_steps=100_000, full_state=False, solver=None,
                gains=None, t1=T1, n_save=2):
     """``(q0, theta) -> final state summary`` of one clx run (traceable). ``solver``: a name in
-    ``clx.SOLVERS`` (``None``: clx's default); ``gains``: FSFB-style overrides (stiff cases)."""
+    ``clx.SOLVERS`` (``None``: clx's default), with ``"+lockstep"`` for a lock-step batch
+    (``clx.simulate(..., lockstep=True)``); ``gains``: FSFB-style overrides (stiff cases)."""
     import jax.numpy as jnp
 
     import clx
+
+    lockstep = isinstance(solver, str) and solver.endswith(LOCKSTEP)
+    if lockstep:
+        solver = solver.removesuffix(LOCKSTEP)
+        solver = None if solver == "default" else solver
 
     traj, stack, ctrl = setup(controller)
     if gains:
@@ -60,7 +70,8 @@ def one_run_fn(controller: str = "FSFB", *, rtol=RTOL, atol=ATOL, max_steps=100_
     def run(q0, theta):
         system = clx.systems.TwoLinkPlanar(theta=theta)
         sol = clx.simulate(system, ctrl, traj, stack, q0=q0, theta_hat0=jnp.zeros(5), t1=t1, n_save=n_save,
-                           rtol=rtol, atol=atol, max_steps=max_steps, solver=solver_of(solver))
+                           rtol=rtol, atol=atol, max_steps=max_steps, solver=solver_of(solver),
+                           lockstep=lockstep)
         out = dict(q=sol.q[-1], dq=sol.dq[-1], theta_hat=sol.theta_hat[-1], status=sol.status, num_steps=sol.num_steps)
         if full_state:
             out["final_state"] = sol.final_state

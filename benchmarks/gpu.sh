@@ -53,7 +53,7 @@ echo "gpu.sh: $(date -u +%FT%TZ), budget ${BUDGET} s, results in $RESULTS"
 # Each batch size is a program of its own to compile: these are the sizes that matter (N = 4096 is
 # the issue's; the python loop gives the single run).
 DEFAULT_ARGS=(--sizes 4096,65536,262144 --other-sizes 4096 --shard-sizes 65536,262144
-              --alt-solvers rodas5 --alt-sizes 4096,65536 --scipy-runs 2 --loop-runs 2 --peer-runs 64
+              --alt-solvers rodas5,tsit5+lockstep --alt-sizes 4096,65536 --scipy-runs 2 --loop-runs 2 --peer-runs 64
               --no-solvers --ceiling-h 0.0016 --ceiling-n 65536 --acc-runs 8 --no-probe)
 if [ $# -gt 0 ]; then BENCH_ARGS=("$@"); else BENCH_ARGS=("${DEFAULT_ARGS[@]}"); fi
 

@@ -73,10 +73,10 @@ def bench_vmap(controller: str, x: dict, n: int, device, repeats: int, solver=No
                 ok=int(np.sum(status == 0)), peak_rss_mib=mem.peak_mib, out=out)
 
 
-def bench_sharded(controller: str, x: dict, n: int, repeats: int) -> dict:
+def bench_sharded(controller: str, x: dict, n: int, repeats: int, solver=None) -> dict:
     from clx.experiments import shard_batch
 
-    sb = shard_batch(batch_fn(controller))
+    sb = shard_batch(batch_fn(controller, solver=solver))
     xs = {k: v[:n] for k, v in x.items()}
     t0 = time.perf_counter()
     compiled = sb.lower(xs).compile()
@@ -84,7 +84,8 @@ def bench_sharded(controller: str, x: dict, n: int, repeats: int) -> dict:
     placed, _ = sb.place(xs)
     with PeakRSS() as mem:
         wall, out = timed(compiled, placed, repeats=max(1, repeats))
-    return dict(controller=controller, n=n, devices=sb.num_devices, compile_s=compile_s, wall_s=wall,
+    return dict(controller=controller, solver=solver or "default", n=n, devices=sb.num_devices, compile_s=compile_s,
+                wall_s=wall,
                 runs_per_s=n / wall, per_run_ms=1e3 * wall / n,
                 steps_mean=float(np.mean(np.asarray(out["num_steps"]))), peak_rss_mib=mem.peak_mib, out=out)
 

@@ -33,8 +33,8 @@ def plot(res: dict, path: pathlib.Path) -> None:
         if rows:
             ax.loglog([r["n"] for r in rows], [r["per_run_ms"] for r in rows], marker=markers[controller],
                       label=f"clx vmap, {controller} (1 device)")
-    if res.get("sharded"):
-        rows = res["sharded"]
+    rows = [r for r in res.get("sharded", []) if r.get("solver", "default") == "default"]
+    if rows:
         ax.loglog([r["n"] for r in rows], [r["per_run_ms"] for r in rows], marker="D", ls="--",
                   label=f"clx vmap, FSFB, sharded over {rows[0]['devices']} devices")
     ax.axhline(1e3 * res["scipy"]["per_run_s"], color="k", ls=":", label="scipy solve_ivp loop (FSFB)")
@@ -99,7 +99,7 @@ def report_solvers(res: dict, sc: float) -> list[str]:
             L.append(f"Not run: {peers['error']}.\n")
         else:
             best = max((v["runs_per_s"] for k, v in peers.items() if isinstance(v, dict)), default=None)
-            clx_best = max([r["runs_per_s"] for r in res.get("sharded", [])] +
+            clx_best = max([r["runs_per_s"] for r in res.get("sharded", []) + (res.get("vmap_alt") or [])] +
                            [r["runs_per_s"] for r in res.get("vmap", []) if r["controller"] == "FSFB"], default=None)
             L.append("| peer | processes | runs/s (all cores) | ms per run per core | steps/run | x scipy loop |")
             L.append("|---|---:|---:|---:|---:|---:|")
@@ -152,7 +152,8 @@ def solver_target_rows(res: dict, best4096: dict | None) -> list[str]:
     if isinstance(peer, dict) and best4096:
         g = best4096["runs_per_s"] / peer["runs_per_s"]
         L.append(f"| >= {PEER_RATIO_TARGET:g}x the numba + LSODA peer on all cores (N = 4096) | {g:.1f}x "
-                 f"({best4096['runs_per_s']:.1f} against {peer['runs_per_s']:.1f} runs/s) | "
+                 f"({best4096['runs_per_s']:.1f} against {peer['runs_per_s']:.1f} runs/s; {best4096['devices']} device(s), "
+                 f"{best4096.get('solver', 'default')}) | "
                  f"{'yes' if g >= PEER_RATIO_TARGET else 'no'} |")
     return L
 
@@ -161,7 +162,8 @@ def report(res: dict) -> str:
     m = res["machine"]
     sc = res["scipy"]["runs_per_s"]
     vm = {(r["controller"], r["n"]): r for r in res.get("vmap", [])}
-    sh = {r["n"]: r for r in res.get("sharded", [])}
+    sh = {r["n"]: r for r in res.get("sharded", []) if r.get("solver", "default") == "default"}
+    sh_other = [r for r in res.get("sharded", []) if r.get("solver", "default") != "default"]
     c = res.get("ceiling")
     L = []
     L.append("# clx benchmarks\n")
@@ -198,8 +200,9 @@ def report(res: dict) -> str:
             continue
         L.append(f"| clx `vmap`, 1 device | {n} | {_fmt(r['runs_per_s'])} | {_fmt(r['per_run_ms'], 2)} | "
                  f"{_fmt(r['runs_per_s'] / sc, 0)} | {r['steps_mean']:.0f} | {_fmt(r['compile_s'])} |")
-    for n, r in sorted(sh.items()):
-        L.append(f"| clx `vmap`, sharded over {r['devices']} devices | {n} | {_fmt(r['runs_per_s'])} | "
+    for r in [r for _, r in sorted(sh.items())] + sh_other:
+        mode = "" if r.get("solver", "default") == "default" else f", `{r['solver']}`"
+        L.append(f"| clx `vmap`, sharded over {r['devices']} devices{mode} | {r['n']} | {_fmt(r['runs_per_s'])} | "
                  f"{_fmt(r['per_run_ms'], 2)} | {_fmt(r['runs_per_s'] / sc, 0)} | {r['steps_mean']:.0f} | "
                  f"{_fmt(r['compile_s'])} |")
     if c:
@@ -231,10 +234,13 @@ def report(res: dict) -> str:
     L.append("## Targets\n")
     L.append("| target | measured | met |")
     L.append("|---|---|---|")
-    best4096 = max([r for r in [vm.get(("FSFB", 4096)), sh.get(4096)] if r], key=lambda r: r["runs_per_s"], default=None)
+    at4096 = [vm.get(("FSFB", 4096)), sh.get(4096)] + [r for r in sh_other + (res.get("vmap_alt") or [])
+                                                       if r["n"] == 4096 and r.get("controller", "FSFB") == "FSFB"]
+    best4096 = max([r for r in at4096 if r], key=lambda r: r["runs_per_s"], default=None)
     if best4096:
         ratio = best4096["runs_per_s"] / sc
-        L.append(f"| >= {SCIPY_RATIO_TARGET:g}x scipy loop at N = 4096 (warm) | {ratio:,.0f}x ({best4096['devices']} device(s)); "
+        L.append(f"| >= {SCIPY_RATIO_TARGET:g}x scipy loop at N = 4096 (warm) | {ratio:,.0f}x ({best4096['devices']} device(s), "
+                 f"{best4096.get('solver', 'default')}); "
                  + (f"1 device: {vm[('FSFB', 4096)]['runs_per_s'] / sc:,.0f}x" if ("FSFB", 4096) in vm else "")
                  + f" | {'yes' if ratio >= SCIPY_RATIO_TARGET else 'no'} |")
     L.extend(solver_target_rows(res, best4096))

@@ -2,8 +2,10 @@
 
 A batch function (``inputs -> outputs``, every input and output carrying the batch on its leading
 axis, e.g. ``jax.vmap(one_run)``) is jitted with its inputs placed as
-``NamedSharding(Mesh(devices, ("batch",)), P("batch"))``: each device integrates its slice of the
-runs, with no communication (the runs are independent). The batch is padded to a multiple of the
+``NamedSharding(Mesh(devices, ("batch",)), P("batch"))`` and run by ``jax.shard_map``: each device
+runs the function on its own slice of the runs, with no communication (the runs are independent;
+a lock-step batch, ``clx.simulate(..., lockstep=True)``, is then one per device, not one across
+the devices that would synchronise them at every step). The batch is padded to a multiple of the
 device count by repeating its last row, and the padding is dropped from the outputs, so the
 results equal the one-device ``jax.vmap``.
 
@@ -65,7 +67,14 @@ class ShardedBatch:
         self.fn = fn
         self.sharding = batch_sharding(devices)
         self.devices = list(self.sharding.mesh.devices.flat)
-        self._jitted = jax.jit(fn)
+        if len(self.devices) == 1:
+            self._jitted = jax.jit(fn)
+        else:
+            spec = P("batch")
+            # check_vma=False: with the varying-axes types, equinox's while loop (inside diffrax) sees
+            # its carry's integers change weak type between its trace and its call, and refuses it.
+            self._jitted = jax.jit(jax.shard_map(fn, mesh=self.sharding.mesh, in_specs=spec, out_specs=spec,
+                                                 check_vma=False))
 
     @property
     def num_devices(self) -> int:

@@ -14,6 +14,7 @@ import numpy as np
 
 from ._closed_loop import ClosedLoopState, closed_loop, closed_loop_vector_field, desired, initial_controller_state, measure
 from ._controller import AbstractController, Filters
+from ._lockstep import SegmentResult, lockstep_segment
 from ._solver_choice import resolve_solver
 from ._stepsize import GuardedController, diverged, rms_norm
 from ._stack import CLTerm, Schedule, Stack, StackMemory, lambda_min, schedule, segments, stack_regressors
@@ -61,12 +62,11 @@ class Solution(eqx.Module):
     final_state: ClosedLoopState
 
 
-def _status_of(result) -> Int[Array, ""]:
-    return jnp.where(
-        result == diffrax.RESULTS.successful,
-        Status.OK,
-        jnp.where(result == diffrax.RESULTS.max_steps_reached, Status.MAX_STEPS, Status.DIVERGED),
-    ).astype(jnp.int32)
+def _status_of(code: Int[Array, "*b"], crossed: Bool[Array, "*b"]) -> Int[Array, "*b"]:
+    """``Status`` of a segment from its diffrax result's code and whether it crossed the bound."""
+    ok, max_steps = diffrax.RESULTS.successful._value, diffrax.RESULTS.max_steps_reached._value
+    status = jnp.where(code == ok, Status.OK, jnp.where(code == max_steps, Status.MAX_STEPS, Status.DIVERGED))
+    return jnp.where(crossed, Status.DIVERGED, status).astype(jnp.int32)
 
 def simulate(
     system: AbstractSystem,
@@ -88,6 +88,7 @@ def simulate(
     dt0: float | None = None,
     save_state: bool = False,
     perturbation=None,
+    lockstep: bool = False,
 ) -> Solution:
     """Simulate one closed-loop run from ``t = 0`` to ``t1``.
 
@@ -102,6 +103,15 @@ def simulate(
     ``t1``, tolerances and sizes are static (Python numbers); arrays may be traced, so
     ``jit``, ``vmap`` and ``grad`` compose with this function.
     ``perturbation``: robustness inputs (``clx.Perturbation``); ``None`` skips them entirely.
+    ``lockstep``: under ``jax.vmap``, every run of the batch takes the batch's steps (one
+    diffeqsolve per segment for the whole batch, the step set by the largest error ratio of the
+    runs that are still ok): the time, the desired trajectory and the step-size control are
+    computed once per step for the batch, which makes a batch of similar runs 1.2-1.8x faster
+    (benchmarks/notes.md, ninth round). Each run still meets the tolerance, at least as well as
+    alone; its result differs from its single run by the tolerance, not by rounding.
+    ``num_steps`` is the batch's. A run that diverges stops taking part in the step choice; a
+    segment in which the batch runs out of steps is solved again run by run, so only the runs
+    that need more steps are flagged. Without ``vmap`` it has no effect.
     """
     t1 = float(t1)
     if not t1 > 0:
@@ -155,6 +165,7 @@ def simulate(
             None if dt0 is None else float(dt0),
             bool(save_state),
             perturbation,
+            bool(lockstep),
         )
 
 
@@ -189,7 +200,7 @@ def _where(pred, a, b):
 @eqx.filter_jit
 def _simulate(
     system, controller, trajectory, stack, q0, dq0, theta_hat0, ts, sched: Schedule, segment_table, t1, solver, rtol, atol,
-    max_steps, divergence_bound, dt0, save_state, perturbation=None,
+    max_steps, divergence_bound, dt0, save_state, perturbation=None, lockstep=False,
 ):
     n, p = system.n, system.p
     dtype = q0.dtype
@@ -226,26 +237,41 @@ def _simulate(
     # Segments between the recording instants and the save times, in time order (``segments``, built
     # before the jit). Each segment is one diffeqsolve; at its end the state is saved and/or U_i recorded.
     xs, save_segment = segment_table
+    static_args = eqx.partition(
+        (system, controller, trajectory, CLTerm.from_memory(memory0), perturbation), eqx.is_array
+    )[1]
+
+    def solve_one(ta, tb, alive, dt, y0, run_args):
+        args = eqx.combine(run_args, static_args)
+        sol = diffrax.diffeqsolve(
+            term, solver, ta, jnp.where(alive, tb, ta), dt, y0, args=args,
+            saveat=diffrax.SaveAt(t1=True), stepsize_controller=step_controller,
+            max_steps=max_steps, throw=False,
+        )
+        return SegmentResult(
+            y1=jtu.tree_map(lambda a: a[0], sol.ys), t_reached=sol.ts[0], num_steps=sol.stats["num_steps"],
+            result=sol.result._value, crossed=jnp.zeros((), bool),
+        )
+
+    solve = solve_one
+    if lockstep:
+        solve = lockstep_segment(solve_one, term, solver, rtol, atol, max_steps, divergence_bound,
+                                 lambda run_args: eqx.combine(run_args, static_args))
 
     def segment(carry, x):
         state, memory, status, t_end, steps, dt = carry
         ta, tb, kind, window, slot = x
         alive = status == Status.OK
-        tb_run = jnp.where(alive, tb, ta)
         args = (system, controller, trajectory, CLTerm.from_memory(memory), perturbation)
-        sol = diffrax.diffeqsolve(
-            term, solver, ta, tb_run, dt, _where(alive, state, state0), args=args,
-            saveat=diffrax.SaveAt(t1=True), stepsize_controller=step_controller,
-            max_steps=max_steps, throw=False,
-        )
-        y1 = jtu.tree_map(lambda a: a[0], sol.ys)
-        seg_steps = sol.stats["num_steps"]
+        run_args = eqx.filter(args, eqx.is_array)
+        sol = solve(ta, tb, alive, dt, _where(alive, state, state0), run_args)
+        seg_steps = sol.num_steps
         # Next segment starts with this one's mean accepted step (the PID controller adapts it).
-        dt = jnp.where(alive & (seg_steps > 0), (sol.ts[0] - ta) / jnp.maximum(seg_steps, 1), dt)
-        state = _where(alive, y1, state)
-        t_end = jnp.where(alive, sol.ts[0], t_end)
+        dt = jnp.where(alive & (seg_steps > 0), (sol.t_reached - ta) / jnp.maximum(seg_steps, 1), dt)
+        state = _where(alive, sol.y1, state)
+        t_end = jnp.where(alive, sol.t_reached, t_end)
         steps = steps + jnp.where(alive, seg_steps, 0)
-        status = jnp.where(alive, _status_of(sol.result), status)
+        status = jnp.where(alive, _status_of(sol.result, sol.crossed), status)
         out = outputs(t_end, state, args)
         # Record U_i = tau_f(t_i): the segment ends exactly at t_i.
         des = desired(system, trajectory, tb, False)

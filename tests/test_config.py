@@ -49,7 +49,7 @@ BAD = [
     (["sampling.dq0=0.2"], "sampling.dq0", ["Assumption 1", "violate_assumption1: true"]),
     (["sampling.violate_assumption1=true"], "sampling.violate_assumption1", ["dq0 is zero"]),
     (["sampling.qo=0.1"], "sampling.qo", ["unknown key", "allowed: dq0, q0, theta, theta_hat0, violate_assumption1"]),
-    (["solver.rtoll=1e-6"], "solver.rtoll", ["unknown key", "allowed: atol, divergence_bound, max_steps, method, rtol"]),
+    (["solver.rtoll=1e-6"], "solver.rtoll", ["unknown key", "allowed: atol, divergence_bound, lockstep, max_steps, method, rtol"]),
     (["solver.rtol=-1"], "solver.rtol", ["greater than 0"]),
     (["solver.max_steps=many"], "solver.max_steps", ["valid integer", "'many'"]),
     (["n_samples=0"], "n_samples", ["greater than 0"]),
@@ -178,3 +178,14 @@ def test_the_solver_key_takes_every_name_in_clx_solvers_and_only_those():
     assert "solver.method" in found
     for name in clx.SOLVERS:
         assert name in message
+
+
+def test_lockstep_option_and_the_fingerprint_of_older_configs():
+    plain = load_config(BASE)
+    assert plain.solver.lockstep is False
+    # a config from before the option, or with its default, is the same experiment (its folder resumes)
+    assert load_config(BASE, ["solver.lockstep=false"]).fingerprint() == plain.fingerprint()
+    lock = load_config(BASE, ["solver.lockstep=true"])
+    assert lock.solver.lockstep is True and lock.fingerprint() != plain.fingerprint()
+    found, _ = problems(["solver.lockstep=sometimes"])
+    assert "solver.lockstep" in found

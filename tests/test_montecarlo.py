@@ -342,3 +342,18 @@ def test_a_hung_worker_is_replaced_and_the_run_completes(reference, tmp_path, mo
     assert m["isolated"] and m["worker_restarts"] == 1 and m["chunks_computed"] == 3
     # another process, another compilation: equal to rounding, as for another batch shape
     assert_same_results(table(out), table(reference))
+
+
+@pytest.mark.slow  # another program (~20 s)
+def test_lockstep_chunks_give_the_table_to_the_tolerance(reference, tmp_path):
+    """``solver: {lockstep: true}``: the same samples, statuses and successes; the measurements
+    agree to the solve's tolerance (each run's steps are the chunk's, not its own)."""
+    out = tmp_path / "lock"
+    run(config(solver__lockstep=True), out)
+    a, b = table(reference), table(out)
+    assert list(a["sample"]) == list(b["sample"]) and list(a["status"]) == list(b["status"])
+    assert list(a["success"]) == list(b["success"])
+    np.testing.assert_array_equal(a[INPUT_COLUMNS].to_numpy(), b[INPUT_COLUMNS].to_numpy())
+    for column in ("e_final", "theta_tilde_final", "e_max"):
+        np.testing.assert_allclose(b[column], a[column], rtol=1e-3, atol=1e-7)
+    assert len(set(b["num_steps"])) < len(set(a["num_steps"]))

@@ -115,6 +115,7 @@ class SolverConfig(Strict):
     atol: float = Field(1e-8, gt=0)
     max_steps: int = Field(100_000, gt=0)
     divergence_bound: float = Field(1e6, gt=0)
+    lockstep: bool = Field(False, description="every run of a batch takes the batch's steps (clx.simulate)")
 
 
 class OutputConfig(Strict):
