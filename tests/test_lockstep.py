@@ -15,22 +15,22 @@ THETAS = jnp.array([[3.473, 0.196, 0.242, 5.3, 1.1], [3.0, 0.22, 0.2, 4.5, 1.3],
                     [3.9, 0.17, 0.28, 6.0, 0.9], [3.473, 0.196, 0.242, 5.3, 1.1]])
 
 
-def batch(ctrl=None, *, lockstep, solver=None, t1=4.0, n_save=9, q0s=Q0S, **kw):
+def batch(*, lockstep, solver=None, t1=4.0, n_save=9, **kw):
+    """FSFB runs from ``Q0S`` on the plants ``THETAS``, one ``jax.vmap``."""
     _, traj, stack = default_setup()
-    ctrl = clx.controllers.FSFB() if ctrl is None else ctrl
+    ctrl = clx.controllers.FSFB()
 
     def run(q0, theta):
         return clx.simulate(clx.systems.TwoLinkPlanar(theta=theta), ctrl, traj, stack, q0=q0,
                             theta_hat0=jnp.zeros(5), t1=t1, n_save=n_save, solver=solver, lockstep=lockstep, **kw)
 
-    return jax.jit(jax.vmap(run))(q0s, THETAS[: len(q0s)])
+    return jax.jit(jax.vmap(run))(Q0S, THETAS)
 
 
 def final_state(sol):
     return np.concatenate([np.asarray(sol.q[:, -1]), np.asarray(sol.dq[:, -1]), np.asarray(sol.theta_hat[:, -1])], 1)
 
 
-# the default solver in the default run; the others behind slow (the default run stays under 10 minutes)
 # the default solver in the default run; the others behind slow (the default run stays under 10 minutes)
 @pytest.mark.parametrize("solver", ["kencarp5"] + [pytest.param(s, marks=pytest.mark.slow) for s in ("tsit5", "rodas5p")])
 def test_lockstep_batch_meets_the_tolerance_of_its_own_runs(solver):
@@ -44,7 +44,8 @@ def test_lockstep_batch_meets_the_tolerance_of_its_own_runs(solver):
     lock_error = np.abs(final_state(lock) - ref).max(axis=1)
     # The batch's step is set by its largest error ratio, so each run's step is at most the one it
     # would take alone and no run is less accurate than its own run at the same tolerance
-    # (measured: 0.28-0.63 of it with KenCarp5; a batch norm that averages the runs: 0.64-2.0).
+    # (measured: 0.28-0.63 of it with KenCarp5, 0.11-0.44 Tsit5, 0.42-0.84 Rodas5p; a batch norm
+    # that averages the runs instead, KenCarp5: 0.64-2.0).
     assert np.all(lock_error <= own_error), (lock_error, own_error)
     # and the runs are the batch's own runs, not copies of one
     assert np.abs(final_state(lock)[0] - final_state(lock)[1]).max() > 1e-3
@@ -58,6 +59,7 @@ def test_lockstep_at_tight_tolerance_agrees_with_the_default_mode():
         np.testing.assert_allclose(final_state(tight), ref, rtol=0, atol=1e-7)
 
 
+@pytest.mark.slow  # two more compiles: the default run stays under 10 minutes on 2 cores
 def test_unbatched_lockstep_run_is_the_default_run():
     system, traj, stack = default_setup()
     kw = dict(q0=jnp.array([0.3, -0.3]), theta_hat0=jnp.zeros(5), t1=1.0, n_save=3, solver="tsit5")
