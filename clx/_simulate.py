@@ -237,9 +237,11 @@ def _simulate(
     # Segments between the recording instants and the save times, in time order (``segments``, built
     # before the jit). Each segment is one diffeqsolve; at its end the state is saved and/or U_i recorded.
     xs, save_segment = segment_table
-    static_args = eqx.partition(
-        (system, controller, trajectory, CLTerm.from_memory(memory0), perturbation), eqx.is_array
-    )[1]
+
+    def loop_args(memory):
+        return (system, controller, trajectory, CLTerm.from_memory(memory), perturbation)
+
+    static_args = eqx.partition(loop_args(memory0), eqx.is_array)[1]
 
     def solve_one(ta, tb, alive, dt, y0, run_args):
         args = eqx.combine(run_args, static_args)
@@ -262,7 +264,7 @@ def _simulate(
         state, memory, status, t_end, steps, dt = carry
         ta, tb, kind, window, slot = x
         alive = status == Status.OK
-        args = (system, controller, trajectory, CLTerm.from_memory(memory), perturbation)
+        args = loop_args(memory)
         run_args = eqx.filter(args, eqx.is_array)
         sol = solve(ta, tb, alive, dt, _where(alive, state, state0), run_args)
         seg_steps = sol.num_steps
