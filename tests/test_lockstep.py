@@ -31,8 +31,8 @@ def final_state(sol):
     return np.concatenate([np.asarray(sol.q[:, -1]), np.asarray(sol.dq[:, -1]), np.asarray(sol.theta_hat[:, -1])], 1)
 
 
-# the default solver in the default run; the others behind slow (the default run stays under 10 minutes)
-@pytest.mark.parametrize("solver", ["kencarp5"] + [pytest.param(s, marks=pytest.mark.slow) for s in ("tsit5", "rodas5p")])
+# behind slow: three compiles each (the default run measured 10:03 in a fresh clone with this one in it)
+@pytest.mark.parametrize("solver", [pytest.param(s, marks=pytest.mark.slow) for s in ("kencarp5", "tsit5", "rodas5p")])
 def test_lockstep_batch_meets_the_tolerance_of_its_own_runs(solver):
     ref = final_state(batch(lockstep=False, rtol=1e-11, atol=1e-13))
     own = batch(lockstep=False, solver=solver)
