@@ -12,7 +12,7 @@ from ._conditions import (
     damping_lower_bounds as damping_lower_bounds,
     ofb_gains as ofb_gains,
 )
-from ._controller import OFBComposite, OFBGradient
+from ._paper_laws import OFBComposite, OFBGradient
 from ._stack import Stack
 from ._system import inertia_bounds
 

@@ -11,7 +11,8 @@ import sys
 
 from ._arms import ThreeLinkPlanar, TwoLinkPlanar, TwoLinkVertical
 from ._baselines import ICL, NoCL, SlotineLi
-from ._controller import FSFB, AbstractController, OFBComposite, OFBGradient
+from ._controller import AbstractController
+from ._paper_laws import FSFB, OFBComposite, OFBGradient
 from ._system import AbstractSystem
 from ._trajectory import AbstractTrajectory, MultiSine, SinusoidRamp
 

@@ -3,19 +3,21 @@
 from ._baselines import ICL as ICL, ICLState as ICLState, NoCL as NoCL, SlotineLi as SlotineLi
 
 from ._controller import (
-    FSFB as FSFB,
     AbstractController as AbstractController,
-    AbstractGradientCL as AbstractGradientCL,
     Desired as Desired,
     Filters as Filters,
     Measurement as Measurement,
-    OFBComposite as OFBComposite,
-    OFBGradient as OFBGradient,
 )
 from ._gains import (
     StackConstants as StackConstants,
     damping_lower_bounds as damping_lower_bounds,
     from_gain_conditions as from_gain_conditions,
     ofb_gains as ofb_gains,
+)
+from ._paper_laws import (
+    FSFB as FSFB,
+    AbstractGradientCL as AbstractGradientCL,
+    OFBComposite as OFBComposite,
+    OFBGradient as OFBGradient,
 )
 from ._user import UserCodeError as UserCodeError, check_user_controller as check_user_controller

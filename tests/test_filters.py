@@ -26,7 +26,8 @@ def _yf_route(system, beta):
     return extra_rhs, yf_theta
 
 
-@pytest.mark.parametrize("make", [clx.controllers.FSFB, clx.controllers.OFBGradient, clx.controllers.OFBComposite])
+@pytest.mark.parametrize("make", [pytest.param(clx.controllers.FSFB, marks=pytest.mark.slow),  # slow: time
+                                  clx.controllers.OFBGradient, clx.controllers.OFBComposite])
 def test_filtered_torque_identity(make):
     system, traj, _ = default_setup()
     ctrl = make()

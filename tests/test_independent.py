@@ -190,7 +190,8 @@ LAWS = {
 }
 
 
-@pytest.mark.parametrize("law", list(LAWS))
+# composite (the most terms) in the default run; the other two behind slow for the default run's time
+@pytest.mark.parametrize("law", [k if k == "composite" else pytest.param(k, marks=pytest.mark.slow) for k in LAWS])
 def test_simulate_matches_independent_implementation(law):
     make, gains = LAWS[law]
     q_ref, th_ref, tau_ref = Loop(law, gains).run()

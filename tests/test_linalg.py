@@ -92,7 +92,7 @@ def _custom_calls(lowered) -> set[str]:
     return set(re.findall(r"custom_call @(\w+)", lowered.as_text()))
 
 
-@pytest.mark.parametrize("solver", [None, "rodas5", pytest.param("kencarp5_arm", marks=pytest.mark.slow), pytest.param("tsit5", marks=pytest.mark.slow)])
+@pytest.mark.parametrize("solver", [None, pytest.param("rodas5", marks=pytest.mark.slow), pytest.param("kencarp5_arm", marks=pytest.mark.slow), pytest.param("tsit5", marks=pytest.mark.slow)])
 def test_a_batch_of_runs_holds_no_lapack_call(solver):
     system, traj, stack = default_setup()
     ctrl = clx.controllers.OFBComposite()  # P's gain: the CL operator's Cholesky and eigh every segment

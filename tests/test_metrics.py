@@ -206,8 +206,11 @@ def test_corrected_metrics_are_traceable_and_nan_for_a_failed_run(long_run):
     eager = clx.corrected_claim_metrics(*args, jnp.int32(0))
     jitted = jax.jit(clx.corrected_claim_metrics)(*args, jnp.int32(0))
     for key in eager:
-        # same formulas, other rounding (XLA fuses the jitted ones): theta* is O(1), differences O(eps)
-        np.testing.assert_allclose(jitted[key], eager[key], rtol=1e-12, atol=1e-13)
+        # Same formulas, other rounding (XLA fuses the jitted ones, and how depends on the CPU): theta*
+        # is O(1), so |theta_hat - theta*| ~ 1e-5 carries a relative rounding error ~ eps / 1e-5 ~ 1e-11,
+        # and so do the rates fitted to its logarithm (2.4e-11 seen on an AMD EPYC VM).
+        rtol = 1e-9 if "rate" in key else 1e-12
+        np.testing.assert_allclose(jitted[key], eager[key], rtol=rtol, atol=1e-13, err_msg=key)
     failed = jax.jit(clx.corrected_claim_metrics)(*args, jnp.int32(2))
     assert np.isnan(float(failed["theta_star_error_final"])) and np.isnan(float(failed["certified_rate_star"]))
     assert not bool(failed["ultimate_bound_holds"])

@@ -313,7 +313,7 @@ def test_three_link_m1_m2_kappa_are_the_theorem_constants_whatever_the_chunk(tmp
 
 def test_manifest_records_the_run_facts_of_every_grid_point(reference):
     m = json.loads((reference / "manifest.json").read_text())
-    assert m["controller"] == {"name": "fsfb", "cls": "clx._controller.FSFB", "builtin": True}
+    assert m["controller"] == {"name": "fsfb", "cls": "clx._paper_laws.FSFB", "builtin": True}
     (facts,) = m["facts"]
     assert facts["grid_index"] == 0 and facts["n"] == 2 and facts["p"] == 5
     assert facts["stack_size"] == 6

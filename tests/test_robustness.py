@@ -12,7 +12,7 @@ import clx
 from clx import _verdicts as V
 from clx import _verdicts_corrected as VC
 from clx.experiments import ConfigError, load_config, report
-from tiny_results import ROOT, TINY
+from tiny_results import ROOT, TINY, tiny_results
 
 CFG = ROOT / "configs" / "thm1_fsfb.yaml"
 LEVELS = ("noise_rms", "noise_cutoff", "disturbance_max", "disturbance_cutoff", "coulomb", "coulomb_eps", "drift",
@@ -31,10 +31,10 @@ def summary(path) -> pd.DataFrame:
 
 @pytest.fixture(scope="module")
 def report_runs(tmp_path_factory):
-    """The exact loop and a noisy one: what the report test needs (two programs, not three)."""
+    """The exact loop and a noisy one: what the report test needs. The exact loop is the shared tiny
+    tree's ``thm1`` folder (the same config and overrides, built once per test run); read only."""
     root = tmp_path_factory.mktemp("robust")
-    return dict(exact=run(root / "exact", "n_samples=4", "chunk_size=4"),
-                noise4=run(root / "noise4", "n_samples=2", "chunk_size=4", NOISE))
+    return dict(exact=tiny_results() / "thm1", noise4=run(root / "noise4", "n_samples=2", "chunk_size=4", NOISE))
 
 
 @pytest.fixture(scope="module")
@@ -153,7 +153,6 @@ def test_recovery_rule():
 
 def test_report_has_robustness_and_what_holds_sections(report_runs, tmp_path):
     runs = report_runs
-    (runs["exact"] / "clx_experiment.json").write_text(json.dumps(dict(experiment="rates", claim="thm1", label="tiny")))
     (runs["noise4"] / "clx_experiment.json").write_text(json.dumps(
         dict(experiment="robustness", variable="noise_rms", label="tiny noise")))
     path = report([runs["exact"], runs["noise4"]], out=tmp_path / "report.md")

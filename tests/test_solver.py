@@ -172,7 +172,7 @@ def test_a_law_without_structure_runs_on_the_explicit_path_and_on_rodas5():
 
 
 @pytest.mark.parametrize(
-    "name, expected", [("FSFB", "kencarp5"), pytest.param("NoCL", "tsit5", marks=pytest.mark.slow), ("PDOnly", "tsit5"),
+    "name, expected", [("FSFB", "kencarp5"), pytest.param("NoCL", "tsit5", marks=pytest.mark.slow), pytest.param("PDOnly", "tsit5", marks=pytest.mark.slow),
                        pytest.param("SlotineLi_k0", "tsit5", marks=pytest.mark.slow)]  # slow: the default run's time
 )
 def test_the_default_solver_is_kencarp5_where_the_law_exposes_its_cl_block_else_tsit5(name, expected):

@@ -18,7 +18,8 @@ def _eta(ctrl, s, des):
     return des.dqd - s.dq + ctrl.alpha1 * e + ctrl.alpha2 * e_f
 
 
-@pytest.mark.parametrize("make", [clx.controllers.OFBGradient, clx.controllers.OFBComposite])
+@pytest.mark.parametrize("make", [pytest.param(clx.controllers.OFBGradient, marks=pytest.mark.slow),  # slow: time
+                                  clx.controllers.OFBComposite])
 def test_velocity_free_matches_derivative_form(make):
     system, traj, _ = default_setup()
     ctrl = make()
