@@ -27,7 +27,8 @@ def _yf_route(system, beta):
 
 
 @pytest.mark.parametrize("make", [pytest.param(clx.controllers.FSFB, marks=pytest.mark.slow),  # slow: time
-                                  clx.controllers.OFBGradient, clx.controllers.OFBComposite])
+                                  pytest.param(clx.controllers.OFBGradient, marks=pytest.mark.slow),
+                                  clx.controllers.OFBComposite])
 def test_filtered_torque_identity(make):
     system, traj, _ = default_setup()
     ctrl = make()

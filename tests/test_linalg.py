@@ -14,7 +14,8 @@ import clx.experiments as ex
 from clx import _linalg as linalg
 from helpers import default_setup
 
-SIZES = [1, 2, 5, 6, 9, 12]
+# 6 is the largest unrolled size, 12 the loop form; 5 and 9 behind slow (the default run's time)
+SIZES = [1, 2, pytest.param(5, marks=pytest.mark.slow), 6, pytest.param(9, marks=pytest.mark.slow), 12]
 
 
 def _spd(rng, batch, m):
@@ -92,7 +93,7 @@ def _custom_calls(lowered) -> set[str]:
     return set(re.findall(r"custom_call @(\w+)", lowered.as_text()))
 
 
-@pytest.mark.parametrize("solver", [None, pytest.param("rodas5", marks=pytest.mark.slow), pytest.param("kencarp5_arm", marks=pytest.mark.slow), pytest.param("tsit5", marks=pytest.mark.slow)])
+@pytest.mark.parametrize("solver", [pytest.param(None, marks=pytest.mark.slow), pytest.param("rodas5", marks=pytest.mark.slow), pytest.param("kencarp5_arm", marks=pytest.mark.slow), pytest.param("tsit5", marks=pytest.mark.slow)])
 def test_a_batch_of_runs_holds_no_lapack_call(solver):
     system, traj, stack = default_setup()
     ctrl = clx.controllers.OFBComposite()  # P's gain: the CL operator's Cholesky and eigh every segment

@@ -33,6 +33,7 @@ def test_lambda_min_known_before_run_and_positive():
     assert float(clx.stack_lambda_min(system, traj, clx.Stack(times=[1.0]), 5.0)) < 1e-10
 
 
+@pytest.mark.slow  # the default run's time (15:51 in a fresh clone on a slow VM, 2026-12-21); .ci/run runs it
 def test_only_recorded_entries_take_part():
     """Before t_1 nothing is recorded, so the run equals one with k_theta = 0 (one solver for both:
     the default would run k_theta = 0 on Tsit5)."""
