@@ -185,8 +185,8 @@ def test_roa_cells_and_figure(tmp_path):
 
 
 @pytest.fixture(scope="module")
-def tiny():
-    return tiny_results()
+def tiny(tmp_path_factory):
+    return tiny_results(tmp_path_factory)
 
 
 def test_manifest_intervals_match_the_table(tiny):

@@ -12,8 +12,8 @@ NOTEBOOK = pathlib.Path(__file__).resolve().parents[1] / "experiments" / "rate_d
 
 
 @pytest.mark.slow
-def test_notebook_executes_on_tiny_results(monkeypatch):
-    root = tiny_results()
+def test_notebook_executes_on_tiny_results(monkeypatch, tmp_path_factory):
+    root = tiny_results(tmp_path_factory)
     monkeypatch.setenv("CLX_RESULTS", str(root))
     monkeypatch.setenv("MPLBACKEND", "Agg")
     nb = nbformat.read(NOTEBOOK, as_version=4)

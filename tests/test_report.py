@@ -127,8 +127,8 @@ def test_combine():
 
 
 @pytest.fixture(scope="module")
-def tiny():
-    return tiny_results()
+def tiny(tmp_path_factory):
+    return tiny_results(tmp_path_factory)
 
 
 def test_report_has_a_verdict_per_claim(tiny, tmp_path):

@@ -6,7 +6,6 @@ import json
 import os
 import pathlib
 import shutil
-import tempfile
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 _CACHE: dict = {}
@@ -18,27 +17,25 @@ TINY = [
 ]
 
 
-def tiny_results() -> pathlib.Path:
+def tiny_results(tmp_path_factory) -> pathlib.Path:
     """Root holding ``thm1/`` (Theorem-1 law, 4 runs) and ``kt/`` (k_theta sweep, 2 x 3 runs).
 
-    Built once per test run: under pytest-xdist the workers share one tree (a folder named by the
-    run's id, the first worker builds it under a file lock, the others wait and read it). Tests
-    read it and copy what they change."""
+    Built once per test run: under pytest-xdist the workers share one tree in the run's base
+    folder (the first worker builds it under a file lock, the others wait and read it; pytest
+    prunes old base folders). Tests read it and copy what they change."""
     if "root" in _CACHE:
         return _CACHE["root"]
-    run_id = os.environ.get("PYTEST_XDIST_TESTRUNUID")
-    if run_id is None:
-        root = _build(pathlib.Path(tempfile.mkdtemp(prefix="clx-tiny-")))
+    if os.environ.get("PYTEST_XDIST_WORKER") is None:
+        root = _build(tmp_path_factory.mktemp("tiny"))
     else:
-        shared = pathlib.Path(tempfile.gettempdir()) / f"clx-tiny-{run_id}"
-        shared.mkdir(exist_ok=True)
-        with open(shared / "lock", "w") as lock:
+        shared = tmp_path_factory.getbasetemp().parent
+        with open(shared / "tiny.lock", "w") as lock:
             fcntl.flock(lock, fcntl.LOCK_EX)
-            root = shared / "tree"
-            if not (shared / "done").exists():
+            root = shared / "tiny"
+            if not (shared / "tiny.done").exists():
                 shutil.rmtree(root, ignore_errors=True)
                 _build(root)
-                (shared / "done").touch()
+                (shared / "tiny.done").touch()
     _CACHE["root"] = root
     return root
 
