@@ -23,8 +23,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._controller import AbstractController, Measurement
-from ._paper_laws import AbstractGradientCL, _AbstractEstimateStateGradientCL, _inverse_range, _kappa
 from ._misc import as_float_array, check_dim, check_gain, gain_apply, gain_matrix, is_concrete
+from ._paper_laws import AbstractGradientCL, _AbstractEstimateStateGradientCL, _inverse_range, _kappa
 from ._system import AbstractSystem
 from ._types import Array, JointVector, ParamVector, Regressor
 

@@ -34,7 +34,8 @@ def report_runs(tmp_path_factory):
     """The exact loop and a noisy one: what the report test needs. The exact loop is the shared tiny
     tree's ``thm1`` folder (the same config and overrides, built once per test run); read only."""
     root = tmp_path_factory.mktemp("robust")
-    return dict(exact=tiny_results(tmp_path_factory) / "thm1", noise4=run(root / "noise4", "n_samples=2", "chunk_size=4", NOISE))
+    return dict(exact=tiny_results(tmp_path_factory) / "thm1",
+                noise4=run(root / "noise4", "n_samples=2", "chunk_size=4", NOISE))
 
 
 @pytest.fixture(scope="module")
