@@ -3,7 +3,6 @@ reproducibility, streamed time series and plots. Small runs: 12 samples, t1 = 2 
 
 import copy
 import json
-import os
 
 import numpy as np
 import pandas as pd
