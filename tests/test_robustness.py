@@ -12,7 +12,7 @@ import clx
 from clx import _verdicts as V
 from clx import _verdicts_corrected as VC
 from clx.experiments import ConfigError, load_config, report
-from tiny_results import ROOT, TINY, tiny_results
+from tiny_results import ROOT, THM1, TINY, tiny_results
 
 CFG = ROOT / "configs" / "thm1_fsfb.yaml"
 LEVELS = ("noise_rms", "noise_cutoff", "disturbance_max", "disturbance_cutoff", "coulomb", "coulomb_eps", "drift",
@@ -40,7 +40,7 @@ def report_runs(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def runs(report_runs, tmp_path_factory):
-    return dict(report_runs, zero=run(tmp_path_factory.mktemp("robust") / "zero", "n_samples=4", "chunk_size=4", ZERO))
+    return dict(report_runs, zero=run(tmp_path_factory.mktemp("robust") / "zero", *THM1, ZERO))
 
 
 @pytest.fixture(scope="module")

@@ -15,6 +15,8 @@ TINY = [
     "stack.times={linspace: [0.5, 2.0, 5]}",
     "output.plots=false",
 ]
+# the thm1 folder's own overrides (test_robustness compares its zero-level run with this folder)
+THM1 = ["n_samples=4", "chunk_size=4"]
 
 
 def tiny_results(tmp_path_factory) -> pathlib.Path:
@@ -44,7 +46,7 @@ def _build(root: pathlib.Path) -> pathlib.Path:
     import clx
 
     cfg = ROOT / "configs" / "thm1_fsfb.yaml"
-    clx.run_experiment(cfg, root / "thm1", overrides=TINY + ["n_samples=4", "chunk_size=4"], progress=False)
+    clx.run_experiment(cfg, root / "thm1", overrides=TINY + THM1, progress=False)
     (root / "thm1" / "clx_experiment.json").write_text(json.dumps(dict(experiment="rates", claim="thm1", label="tiny thm1")))
     clx.run_experiment(cfg, root / "kt", progress=False, overrides=TINY + [
         "n_samples=3", "chunk_size=6", "controller.gains.k_theta={grid: [0.3, 1.0]}"])
