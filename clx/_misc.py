@@ -1,5 +1,7 @@
 """Small helpers shared by the modules: gain conversion and trace-time checks."""
 
+import contextlib
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -153,3 +155,28 @@ def cos(x):
     """``cos(x)``: the polynomial above for float64, ``jnp.cos`` otherwise."""
     x = jnp.asarray(x)
     return _poly_cos(x) if x.dtype == jnp.float64 else jnp.cos(x)
+
+
+@contextlib.contextmanager
+def errors_as_nan():
+    """Trace with equinox's runtime checks in ``nan`` mode (``EQX_ON_ERROR=nan`` for this trace
+    only). diffrax guards a traced ``dt0``'s sign and the stack filter's save times with
+    ``eqx.error_if``, which in the default ``raise`` mode lowers to host callbacks; a program
+    with host callbacks is never written to JAX's persistent compilation cache. None of these
+    checks can fire in clx's programs (``dt0 > 0`` and the instants are validated by ``Stack``),
+    and a run reports failures through ``Solution.status`` (``throw=False``) in any case. Used by
+    ``simulate`` and by the stack filter's own program."""
+    try:
+        import equinox._errors as eqx_errors
+    except ImportError:  # pragma: no cover
+        yield
+        return
+    if not hasattr(eqx_errors, "EQX_ON_ERROR"):  # pragma: no cover - equinox internals moved
+        yield
+        return
+    old = eqx_errors.EQX_ON_ERROR
+    eqx_errors.EQX_ON_ERROR = "nan"
+    try:
+        yield
+    finally:
+        eqx_errors.EQX_ON_ERROR = old

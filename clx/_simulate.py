@@ -2,7 +2,6 @@
 between the stack's recording instants, so that ``U_i = tau_f(t_i)`` is recorded exactly at
 ``t_i`` (never at a rejected or intermediate solver stage)."""
 
-import contextlib
 import enum
 
 import diffrax
@@ -15,9 +14,12 @@ import numpy as np
 from ._closed_loop import ClosedLoopState, closed_loop, closed_loop_vector_field, desired, initial_controller_state, measure
 from ._controller import AbstractController, Filters
 from ._lockstep import SegmentResult, lockstep_segment
+from ._misc import errors_as_nan
 from ._solver_choice import resolve_solver
 from ._stepsize import GuardedController, diverged, rms_norm
-from ._stack import CLTerm, Schedule, Stack, StackMemory, lambda_min, schedule, segments, stack_regressors
+from ._stack import (
+    CLTerm, Schedule, Stack, StackMemory, filter_inputs_known, lambda_min, schedule, segments, stack_regressors,
+)
 from ._system import AbstractSystem
 from ._trajectory import AbstractTrajectory
 from ._types import Array, Bool, Float, Int, Scalar
@@ -144,12 +146,18 @@ def simulate(
         if not float(value) > 0:
             raise ValueError(f"{name} must be positive, got {value}")
     sched = schedule(stack, t1)
-    with _errors_as_nan():
+    # Known before the run in every experiment (fixed beta, trajectory and instants): solved once,
+    # outside this run's program (clx.filtered_desired_regressor).
+    stack_Y = None
+    if filter_inputs_known(system, trajectory, controller.beta, stack.times):
+        stack_Y = stack_regressors(system, trajectory, stack, controller.beta, sched.num_windows)
+    with errors_as_nan():
         return _simulate(
             system,
             controller,
             trajectory,
             stack,
+            stack_Y,
             q0,
             dq0,
             theta_hat0,
@@ -169,42 +177,31 @@ def simulate(
         )
 
 
-@contextlib.contextmanager
-def _errors_as_nan():
-    """Trace with equinox's runtime checks in ``nan`` mode (``EQX_ON_ERROR=nan`` for this trace
-    only). diffrax guards a traced ``dt0``'s sign and the stack filter's save times with
-    ``eqx.error_if``, which in the default ``raise`` mode lowers to host callbacks; a program
-    with host callbacks is never written to JAX's persistent compilation cache. None of these
-    checks can fire here (``dt0 > 0`` and the instants are validated by ``Stack``), and the run
-    reports failures through ``Solution.status`` (``throw=False``) in any case."""
-    try:
-        import equinox._errors as eqx_errors
-    except ImportError:  # pragma: no cover
-        yield
-        return
-    if not hasattr(eqx_errors, "EQX_ON_ERROR"):  # pragma: no cover - equinox internals moved
-        yield
-        return
-    old = eqx_errors.EQX_ON_ERROR
-    eqx_errors.EQX_ON_ERROR = "nan"
-    try:
-        yield
-    finally:
-        eqx_errors.EQX_ON_ERROR = old
-
-
 def _where(pred, a, b):
     return jtu.tree_map(lambda x, y: jnp.where(pred, x, y), a, b)
 
 
+def _depending_on(inputs, tree):
+    """``tree`` unchanged, but formally depending on every array of ``inputs`` (``where(p, x, x)``
+    is ``x`` for any ``p``). Under ``jax.vmap`` the segment scan's carry then starts batched where
+    the run's inputs are, and JAX batches the scan body once: its scan rule batches the body again
+    whenever a carry that started unbatched (the step count, the empty stack) comes out batched.
+    For the default experiment's program: 52 instead of 73 ``batch_jaxpr`` calls, ~1.5 s less
+    tracing (benchmarks/notes.md, eleventh round)."""
+    p = jnp.bool_(True)
+    for x in jtu.tree_leaves(eqx.filter(inputs, eqx.is_array)):
+        p = p & jnp.all(x == x)
+    return jtu.tree_map(lambda x: jnp.where(p, x, x), tree)
+
+
 @eqx.filter_jit
 def _simulate(
-    system, controller, trajectory, stack, q0, dq0, theta_hat0, ts, sched: Schedule, segment_table, t1, solver, rtol, atol,
+    system, controller, trajectory, stack, stack_Y, q0, dq0, theta_hat0, ts, sched: Schedule, segment_table, t1, solver, rtol, atol,
     max_steps, divergence_bound, dt0, save_state, perturbation=None, lockstep=False,
 ):
     n, p = system.n, system.p
     dtype = q0.dtype
-    Y = stack_regressors(system, trajectory, stack, controller.beta, sched.num_windows)
+    Y = stack_regressors(system, trajectory, stack, controller.beta, sched.num_windows) if stack_Y is None else stack_Y
     memory0 = StackMemory.empty(Y)
     ctrl0 = initial_controller_state(system, controller, trajectory, q0, dq0, theta_hat0, perturbation)
     state0 = ClosedLoopState(
@@ -293,6 +290,7 @@ def _simulate(
     # step-size controller after every accepted step).
     status0 = jnp.where(diverged(state0, divergence_bound), Status.DIVERGED, Status.OK).astype(jnp.int32)
     carry0 = (state0, memory0, status0, jnp.zeros((), dtype), jnp.zeros((), jnp.int32), dt_init)
+    carry0 = _depending_on((system, controller, trajectory, perturbation, q0, dq0, theta_hat0, ts, Y), carry0)
     (state, memory, status, t_end, steps, _), outs = jax.lax.scan(segment, carry0, xs)
     saved = jtu.tree_map(lambda a: a[save_segment], outs)
     after_end = ts > t_end

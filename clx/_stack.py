@@ -9,11 +9,13 @@ import dataclasses
 
 import diffrax
 import equinox as eqx
+import jax
 import jax.numpy as jnp
+import jax.tree_util as jtu
 import numpy as np
 
 from . import _linalg as linalg
-from ._misc import as_float_array, is_concrete, spectral_norm
+from ._misc import as_float_array, errors_as_nan, is_concrete, spectral_norm
 from ._types import Array, Bool, Float, Int, ParamMatrix, ParamVector, Scalar
 
 
@@ -171,8 +173,29 @@ def _regressor_filter_field(t, Ydf, args):
 
 
 def filtered_desired_regressor(system, trajectory, beta, ts, *, rtol=1e-10, atol=1e-12, max_steps=100_000):
-    """``Y_df(t)`` at times ``ts`` (increasing, >= 0), from ``Y_df' = beta (Y_d - Y_df)``, ``Y_df(0) = 0``."""
+    """``Y_df(t)`` at times ``ts`` (increasing, >= 0), from ``Y_df' = beta (Y_d - Y_df)``, ``Y_df(0) = 0``.
+
+    When its inputs are known at trace time (``filter_inputs_known``: a fixed ``beta``, trajectory
+    and instants, as in every experiment), the filter is solved at once by a compiled program of
+    its own, kept for later calls, and a traced caller receives the values as a constant: one
+    diffeqsolve less to trace and compile in each batch program."""
+    if filter_inputs_known(system, trajectory, beta, ts):
+        return _known_filter(_theta_free(system), trajectory, beta, ts, rtol, atol, max_steps)
     ts = jnp.asarray(ts, dtype=jnp.result_type(float))
+    return _solve_filter(system, trajectory, jnp.asarray(beta, ts.dtype), ts, rtol, atol, max_steps)
+
+
+def filter_inputs_known(system, trajectory, beta, ts) -> bool:
+    """Whether ``Y_df`` at ``ts`` is known at trace time: every input of the filter but ``theta``
+    (which the regressor does not read) is a concrete value."""
+    return all(is_concrete(x) for x in jtu.tree_leaves((_theta_free(system), trajectory, beta, ts)))
+
+
+def _theta_free(system):
+    return eqx.tree_at(lambda s: s.theta, system, replace=np.zeros(system.p))
+
+
+def _solve_filter(system, trajectory, beta, ts, rtol, atol, max_steps):
     y0 = jnp.zeros((system.n, system.p), ts.dtype)
     sol = diffrax.diffeqsolve(
         diffrax.ODETerm(_regressor_filter_field),
@@ -189,9 +212,41 @@ def filtered_desired_regressor(system, trajectory, beta, ts, *, rtol=1e-10, atol
     return sol.ys
 
 
+_KNOWN_FILTERS: dict = {}  # compiled filter programs by structure and shapes, a few per process
+
+
+def _known_filter(system, trajectory, beta, ts, rtol, atol, max_steps):
+    """The filter on concrete inputs, by an ahead-of-time compiled program: a ``Compiled`` call
+    runs at once even inside another trace (a ``jax.jit`` call there would be staged into it)."""
+    dtype = jnp.result_type(float)
+    dynamic, static = eqx.partition(
+        (system, trajectory, np.asarray(beta, dtype), np.asarray(ts, dtype)), eqx.is_array
+    )
+    leaves, treedef = jtu.tree_flatten(dynamic)
+    key = (static, treedef, tuple((np.shape(x), np.dtype(x.dtype)) for x in leaves), rtol, atol, max_steps)
+    try:
+        compiled = _KNOWN_FILTERS.get(key)
+    except TypeError:  # an unhashable static field: compiled for this call only
+        key, compiled = None, None
+    if compiled is None:
+        def solve(d):
+            return _solve_filter(*eqx.combine(d, static), rtol, atol, max_steps)
+
+        with errors_as_nan():  # as inside a run's program (clx._misc.errors_as_nan)
+            compiled = jax.jit(solve).lower(dynamic).compile()
+        if key is not None:
+            while len(_KNOWN_FILTERS) >= 8:
+                _KNOWN_FILTERS.pop(next(iter(_KNOWN_FILTERS)))
+            _KNOWN_FILTERS[key] = compiled
+    return compiled(dynamic)
+
+
 def stack_regressors(system, trajectory, stack: Stack, beta, num_windows: int = 1) -> Float[Array, "W N n p"]:
     """The stack's ``Y_i = Y_df(t_i)`` for every window, computed before the run."""
-    wt = stack.window_times(num_windows)
+    if filter_inputs_known(system, trajectory, beta, stack.times):  # instants on the host, as ``schedule``'s
+        wt = np.asarray(stack.times)[None, :] + stack.window_shifts(num_windows)[:, None]
+    else:
+        wt = stack.window_times(num_windows)
     Y = filtered_desired_regressor(system, trajectory, beta, wt.reshape(-1))
     return Y.reshape(wt.shape + (system.n, system.p))
 

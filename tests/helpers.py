@@ -131,3 +131,16 @@ class AbstractEstimateStateLaw(clx.controllers.AbstractController):
 
     def theta_hat(self, state, meas, des):
         return state
+
+
+def count_while_loops(jaxpr) -> int:
+    """``while`` primitives in a (closed) jaxpr, nested ones included (a diffeqsolve holds a few)."""
+    jaxpr = getattr(jaxpr, "jaxpr", jaxpr)
+    count = 0
+    for eqn in jaxpr.eqns:
+        count += eqn.primitive.name == "while"
+        for value in eqn.params.values():
+            for sub in value if isinstance(value, (tuple, list)) else (value,):
+                if isinstance(sub, (jax.extend.core.Jaxpr, jax.extend.core.ClosedJaxpr)):
+                    count += count_while_loops(sub)
+    return count

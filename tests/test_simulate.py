@@ -130,3 +130,20 @@ def test_vector_and_matrix_gains_equal_scalar_ones():
     a = clx.simulate(system, clx.controllers.FSFB(kp=20.0, gamma=5.0), traj, stack, **kw)
     b = clx.simulate(system, clx.controllers.FSFB(kp=jnp.full(2, 20.0), gamma=5.0 * jnp.eye(5)), traj, stack, **kw)
     np.testing.assert_allclose(a.theta_hat, b.theta_hat, rtol=1e-12, atol=1e-13)
+
+
+def test_the_scan_carry_anchor_leaves_every_value_unchanged():
+    """``_depending_on`` only adds a dependency (so that the segment scan's carry starts batched
+    under vmap): the values are the carry's own, bit for bit, whatever the inputs hold, NaN and inf
+    included, batched or not."""
+    from clx._simulate import _depending_on
+
+    carry = (jnp.array([1.5, -2.0, 3.0]), jnp.int32(7), jnp.zeros((2, 2)))
+    inputs = (jnp.array([jnp.nan, 1.0]), jnp.array(jnp.inf), None, "static")
+    for x, y in zip(jax.tree_util.tree_leaves(_depending_on(inputs, carry)), jax.tree_util.tree_leaves(carry)):
+        assert x.dtype == y.dtype
+        np.testing.assert_array_equal(x, y)
+    batch = jnp.array([[jnp.nan, 0.0], [1.0, -jnp.inf]])
+    out = jax.vmap(lambda b: _depending_on((b,), carry))(batch)
+    for x, y in zip(jax.tree_util.tree_leaves(out), jax.tree_util.tree_leaves(carry)):
+        np.testing.assert_array_equal(x, jnp.broadcast_to(y, (2,) + y.shape))

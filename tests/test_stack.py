@@ -88,7 +88,7 @@ def test_bad_stack_times_rejected():
 from hypothesis import HealthCheck, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
-from clx._simulate import _errors_as_nan  # noqa: E402
+from clx._misc import errors_as_nan  # noqa: E402
 from clx._stack import rank_deficient, schedule, segments, stack_rank_deficient  # noqa: E402
 
 ISSUE_STACK = dict(times=np.linspace(0.314159265, 6.283185307, 20), period=6.283185307)  # issue 10, item 1
@@ -185,7 +185,7 @@ def test_refreshed_stack_regressors_are_finite_in_a_traced_run():
     system, traj, _ = default_setup()
     stack = clx.Stack(times=ISSUE_STACK["times"], refresh=clx.Refresh(period=ISSUE_STACK["period"]))
     assert schedule(stack, 60.0).num_windows == 10
-    with _errors_as_nan():
+    with errors_as_nan():
         Y = jax.jit(lambda s: clx.stack_regressors(system, traj, s, 5.0, 10))(stack)
     assert np.all(np.isfinite(np.asarray(Y)))
     np.testing.assert_allclose(Y[0], clx.filtered_desired_regressor(system, traj, 5.0, stack.times), rtol=1e-8, atol=1e-10)
@@ -244,3 +244,60 @@ def test_lambda_min_stack_counts_only_recorded_instants():
     assert not stack_rank_deficient(system, traj, stack, 5.0)
     assert bool(rank_deficient(sol.stack_Y[0], sol.stack_recorded[0]))
     assert not bool(rank_deficient(sol.stack_Y[0]))
+
+
+# --- a stack filter known before the run is solved outside the run's program -----------------------
+
+from clx._stack import _solve_filter  # noqa: E402
+from helpers import count_while_loops  # noqa: E402
+
+
+def test_a_known_stack_filter_equals_the_traced_one():
+    """Concrete inputs take the filter's own compiled program; a traced beta keeps it in the
+    caller's program. Same solver and tolerances, so the two differ by rounding only."""
+    system, traj, stack = default_setup()
+    known = clx.filtered_desired_regressor(system, traj, 5.0, stack.times)
+    traced = jax.jit(lambda beta: clx.filtered_desired_regressor(system, traj, beta, stack.times))(5.0)
+    np.testing.assert_allclose(known, traced, rtol=1e-12, atol=1e-14)
+    assert np.max(np.abs(np.asarray(known))) > 0.1
+    # a sampled plant (traced theta) does not make the filter unknown: the regressor does not read theta
+    inside = jax.jit(lambda theta: clx.filtered_desired_regressor(
+        clx.systems.TwoLinkPlanar(theta=theta), traj, 5.0, stack.times))(system.theta)
+    np.testing.assert_array_equal(inside, known)
+
+
+def test_simulate_leaves_a_known_stack_filter_out_of_its_program():
+    """With a fixed beta the batch program has exactly the filter's loops fewer than with a traced
+    one (``jax.make_jaxpr``: traced only, nothing compiled)."""
+    system, traj, stack = default_setup()
+    fixed_law = clx.controllers.FSFB()
+
+    def program(traced_beta: bool):
+        def run(q0, theta, beta):
+            law = clx.controllers.FSFB(beta=beta) if traced_beta else fixed_law
+            sol = clx.simulate(clx.systems.TwoLinkPlanar(theta=theta), law, traj, stack, q0=q0,
+                               theta_hat0=jnp.zeros(5), t1=6.0, n_save=3)
+            return sol.q
+        return jax.make_jaxpr(jax.vmap(run, in_axes=(0, 0, None)))(jnp.zeros((2, 2)), jnp.tile(system.theta, (2, 1)), 5.0)
+
+    filter_loops = count_while_loops(jax.make_jaxpr(
+        lambda beta: _solve_filter(system, traj, beta, stack.times, 1e-10, 1e-12, 100)
+    )(5.0))
+    assert filter_loops > 0
+    assert count_while_loops(program(True)) - count_while_loops(program(False)) == filter_loops
+
+
+def test_an_experiment_with_a_fixed_beta_leaves_the_stack_filter_out_of_its_batch_program(tmp_path):
+    """The experiment layer builds its law with the fixed gains as concrete values, so its batch
+    program holds the filter only when beta is sampled."""
+    import clx.experiments as ex
+
+    def loops(overrides):
+        plan = ex.make_plan(ex.load_config("configs/default.yaml", ["n_samples=2", "chunk_size=2", *overrides]), tmp_path)
+        return count_while_loops(jax.make_jaxpr(ex.batch_function(plan))(plan.sample_inputs(plan.chunk_indices(0)[0])))
+
+    system, traj, stack = default_setup()
+    filter_loops = count_while_loops(jax.make_jaxpr(
+        lambda beta: _solve_filter(system, traj, beta, stack.times, 1e-10, 1e-12, 100)
+    )(5.0))
+    assert loops(["controller.gains.beta={uniform: [4.0, 6.0]}"]) - loops([]) == filter_loops

@@ -216,7 +216,11 @@ class Plan:
 
     # -- controllers
     def make_controller(self, gains: dict):
-        return self.controller_cls(**self.controller_extra, **gains)
+        """The law with these gains. Built with constants evaluated at once, so that inside a batch
+        program's trace the fixed gains stay concrete values (``simulate`` then solves the stack
+        filter outside the program when ``beta`` is fixed); sampled gains stay traced."""
+        with jax.ensure_compile_time_eval():
+            return self.controller_cls(**self.controller_extra, **gains)
 
     def sample_trajectory(self, inputs: dict):
         """The trajectory of one sample: the nominal one, or built with its drawn parameters."""
