@@ -196,8 +196,8 @@ def _depending_on(inputs, tree):
 
 @eqx.filter_jit
 def _simulate(
-    system, controller, trajectory, stack, stack_Y, q0, dq0, theta_hat0, ts, sched: Schedule, segment_table, t1, solver, rtol, atol,
-    max_steps, divergence_bound, dt0, save_state, perturbation=None, lockstep=False,
+    system, controller, trajectory, stack, stack_Y, q0, dq0, theta_hat0, ts, sched: Schedule, segment_table, t1,
+    solver, rtol, atol, max_steps, divergence_bound, dt0, save_state, perturbation=None, lockstep=False,
 ):
     n, p = system.n, system.p
     dtype = q0.dtype

@@ -252,6 +252,15 @@ from clx._stack import _solve_filter  # noqa: E402
 from helpers import count_while_loops  # noqa: E402
 
 
+def filter_loops(system, traj, stack) -> int:
+    """The while loops of the stack filter's own diffeqsolve."""
+    loops = count_while_loops(jax.make_jaxpr(
+        lambda beta: _solve_filter(system, traj, beta, stack.times, 1e-10, 1e-12, 100)
+    )(5.0))
+    assert loops > 0
+    return loops
+
+
 def test_a_known_stack_filter_equals_the_traced_one():
     """Concrete inputs take the filter's own compiled program; a traced beta keeps it in the
     caller's program. Same solver and tolerances, so the two differ by rounding only."""
@@ -280,11 +289,7 @@ def test_simulate_leaves_a_known_stack_filter_out_of_its_program():
             return sol.q
         return jax.make_jaxpr(jax.vmap(run, in_axes=(0, 0, None)))(jnp.zeros((2, 2)), jnp.tile(system.theta, (2, 1)), 5.0)
 
-    filter_loops = count_while_loops(jax.make_jaxpr(
-        lambda beta: _solve_filter(system, traj, beta, stack.times, 1e-10, 1e-12, 100)
-    )(5.0))
-    assert filter_loops > 0
-    assert count_while_loops(program(True)) - count_while_loops(program(False)) == filter_loops
+    assert count_while_loops(program(True)) - count_while_loops(program(False)) == filter_loops(system, traj, stack)
 
 
 def test_an_experiment_with_a_fixed_beta_leaves_the_stack_filter_out_of_its_batch_program(tmp_path):
@@ -296,8 +301,4 @@ def test_an_experiment_with_a_fixed_beta_leaves_the_stack_filter_out_of_its_batc
         plan = ex.make_plan(ex.load_config("configs/default.yaml", ["n_samples=2", "chunk_size=2", *overrides]), tmp_path)
         return count_while_loops(jax.make_jaxpr(ex.batch_function(plan))(plan.sample_inputs(plan.chunk_indices(0)[0])))
 
-    system, traj, stack = default_setup()
-    filter_loops = count_while_loops(jax.make_jaxpr(
-        lambda beta: _solve_filter(system, traj, beta, stack.times, 1e-10, 1e-12, 100)
-    )(5.0))
-    assert loops(["controller.gains.beta={uniform: [4.0, 6.0]}"]) - loops([]) == filter_loops
+    assert loops(["controller.gains.beta={uniform: [4.0, 6.0]}"]) - loops([]) == filter_loops(*default_setup())
