@@ -76,6 +76,12 @@ class Stack(eqx.Module):
             return np.zeros(1)
         return float(self.refresh.period) * np.arange(num_windows, dtype=np.float64)
 
+    def host_window_times(self, num_windows: int) -> np.ndarray:
+        """``window_times`` computed on the host, for concrete times: numpy's single float64
+        addition per instant, the same value the traced program computes."""
+        times = np.asarray(self.times)
+        return times[None, :] + self.window_shifts(num_windows).astype(times.dtype)[:, None]
+
     def window_times(self, num_windows: int) -> Float[Array, "W N"]:
         """Recording instants of the first ``num_windows`` windows: ``t_i + k T``.
 
@@ -130,8 +136,7 @@ def schedule(stack: Stack, t1: float) -> Schedule:
     """
     W, N = stack.num_windows(t1), stack.size
     if is_concrete(stack.times):
-        times = np.asarray(stack.times)
-        flat = (times[None, :] + stack.window_shifts(W).astype(times.dtype)[:, None]).reshape(-1)
+        flat = stack.host_window_times(W).reshape(-1)
         index = tuple(int(i) for i in np.flatnonzero(flat < t1))
     else:
         index = tuple(range(N))
@@ -244,7 +249,7 @@ def _known_filter(system, trajectory, beta, ts, rtol, atol, max_steps):
 def stack_regressors(system, trajectory, stack: Stack, beta, num_windows: int = 1) -> Float[Array, "W N n p"]:
     """The stack's ``Y_i = Y_df(t_i)`` for every window, computed before the run."""
     if filter_inputs_known(system, trajectory, beta, stack.times):  # instants on the host, as ``schedule``'s
-        wt = np.asarray(stack.times)[None, :] + stack.window_shifts(num_windows)[:, None]
+        wt = stack.host_window_times(num_windows)
     else:
         wt = stack.window_times(num_windows)
     Y = filtered_desired_regressor(system, trajectory, beta, wt.reshape(-1))
