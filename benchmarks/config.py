@@ -40,12 +40,12 @@ LOCKSTEP = "+lockstep"
 
 def solver_of(name):
     """A solver name of ``clx.SOLVERS``, or ``"rodas5_dense"`` / ``"rodas5p_dense"``: Rodas5 on the
-    whole dense Jacobian (``clx.Rodas5(structured=False)``), the comparison for its structured path.
+    whole dense Jacobian (``clx.solvers.Rodas5(structured=False)``), the comparison for its structured path.
     A ``"+lockstep"`` suffix (``"tsit5+lockstep"``) is read by ``one_run_fn``, not here."""
     import clx
 
     if isinstance(name, str) and name.endswith("_dense"):
-        return clx.Rodas5(variant=name.removesuffix("_dense"), structured=False)
+        return clx.solvers.Rodas5(variant=name.removesuffix("_dense"), structured=False)
     return name
 
 

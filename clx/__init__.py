@@ -1,32 +1,51 @@
-"""clx: adaptive controllers of Euler-Lagrange systems, simulated by the thousands in JAX."""
+"""clx: adaptive controllers of Euler-Lagrange systems, simulated by the thousands in JAX.
 
-from . import controllers as controllers, systems as systems, trajectories as trajectories
-from ._closed_loop import (
+The layers, each a subpackage with its public names in its ``__init__`` (imports run downwards;
+``.importlinter`` checks it):
+
+    systems, trajectories, stacks   the plant, the desired motion, the CL history stack
+    controllers                     the law contract, the paper's laws, baselines, gain conditions
+    solvers                         ODE solvers built for the closed loop's structure
+    simulation                      one run: closed loop, segmented solve, metrics, sharding
+    stats                           confidence statements (numpy/scipy only)
+    results                         the results folder's format
+    report                          verdicts, text and figures from recorded results
+    experiments                     configs, plans, batched runs, the chunk store, scale-out
+    cli                             the ``clx`` command
+"""
+
+from . import controllers as controllers, solvers as solvers, stacks as stacks, systems as systems
+from . import trajectories as trajectories
+from . import simulation as simulation
+from .simulation import (
+    STATUS_NAMES as STATUS_NAMES,
     ClosedLoopState as ClosedLoopState,
+    DEFAULT_SOLVER as DEFAULT_SOLVER,
+    Perturbation as Perturbation,
+    PerturbationLevels as PerturbationLevels,
+    SOLVERS as SOLVERS,
+    Solution as Solution,
+    Status as Status,
+    auto_solver as auto_solver,
+    certified_rate as certified_rate,
+    certified_rate_after as certified_rate_after,
     closed_loop as closed_loop,
     closed_loop_vector_field as closed_loop_vector_field,
+    corrected_claim_metrics as corrected_claim_metrics,
     desired as desired,
+    error_norm_about as error_norm_about,
+    fitted_rate as fitted_rate,
     measure as measure,
+    run_metrics as run_metrics,
+    shifted_error_norm as shifted_error_norm,
+    simulate as simulate,
+    stack_fixed_point as stack_fixed_point,
+    stack_floor as stack_floor,
+    stack_residuals as stack_residuals,
+    theorem_constant as theorem_constant,
+    ultimate_bound as ultimate_bound,
 )
-from ._simulate import STATUS_NAMES as STATUS_NAMES, Solution as Solution, Status as Status, simulate as simulate
-from ._solver_choice import (
-    DEFAULT_SOLVER as DEFAULT_SOLVER,
-    SOLVERS as SOLVERS,
-    auto_solver as auto_solver,
-    closed_loop_arm_linear_part as closed_loop_arm_linear_part,
-    closed_loop_linear_part as closed_loop_linear_part,
-)
-from ._solver import (
-    ETDRK4 as ETDRK4,
-    IMEXKenCarp as IMEXKenCarp,
-    JacobianBlock as JacobianBlock,
-    ModalOperator as ModalOperator,
-    cl_operator as cl_operator,
-    phi_functions as phi_functions,
-)
-from ._rosenbrock import Rodas5 as Rodas5
-from ._jacobian_pattern import jacobian_pattern as jacobian_pattern
-from ._stack import (
+from .stacks import (
     CLTerm as CLTerm,
     Refresh as Refresh,
     Stack as Stack,
@@ -37,24 +56,8 @@ from ._stack import (
     stack_lambda_min as stack_lambda_min,
     stack_regressors as stack_regressors,
 )
-from ._metrics import (
-    certified_rate as certified_rate,
-    certified_rate_after as certified_rate_after,
-    corrected_claim_metrics as corrected_claim_metrics,
-    error_norm_about as error_norm_about,
-    fitted_rate as fitted_rate,
-    shifted_error_norm as shifted_error_norm,
-    stack_residuals as stack_residuals,
-    ultimate_bound as ultimate_bound,
-    run_metrics as run_metrics,
-    stack_fixed_point as stack_fixed_point,
-    stack_floor as stack_floor,
-    theorem_constant as theorem_constant,
-)
-from ._perturbation import Perturbation as Perturbation, PerturbationLevels as PerturbationLevels
 from . import stats as stats
-
-# Experiments live in clx.experiments; these three stay here for existing scripts.
+from . import results as results, report as report
 from . import experiments as experiments
 from .experiments import ConfigError as ConfigError, load_config as load_config, run_experiment as run_experiment
 

@@ -1,7 +1,7 @@
 import os
 
 # XLA:CPU in this jaxlib can deadlock in its multithreaded Eigen pool on vmapped batches (see
-# clx/_experiment/jax_setup.py); the single-threaded pool avoids it. Must be set before jax starts.
+# clx/experiments/_jax_setup.py); the single-threaded pool avoids it. Must be set before jax starts.
 if "xla_cpu_multi_thread_eigen" not in os.environ.get("XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_cpu_multi_thread_eigen=false").strip()
 
@@ -29,7 +29,7 @@ def _release_compiled_programs():
     33rd test; upstream: jax-ml/jax#27201, patrick-kidger/equinox#972). The programs a module
     compiles stay cached for its own tests."""
     yield
-    from clx._experiment import measure
+    from clx.experiments import _measure as measure
 
     measure._COMPILED.clear()  # the experiments' compiled batch functions (kept for resumes)
     jax.clear_caches()

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 import clx
-from clx._registry import CONTROLLERS
-from clx._closed_loop import measure
+from clx.experiments._registry import CONTROLLERS
+from clx.simulation._closed_loop import measure
 from helpers import default_setup, integrate_augmented, random_states
 
 SYSTEM, TRAJ, STACK = default_setup()

@@ -7,7 +7,7 @@ import pytest
 import yaml
 from click.testing import CliRunner
 
-from clx._cli import main
+from clx.cli._main import main
 from test_montecarlo import BASE
 
 
@@ -73,7 +73,7 @@ def test_run_and_report_say_what_to_try_when_runs_stop_at_max_steps(config_file,
     """A damping gain far past (kn02)'s bound stalls the default solver (every run at max_steps):
     the run completes, and its summary and the report say so and name the solver that does not stall."""
     import clx
-    from clx._report_text import STALL_FREE_SOLVERS, max_steps_advice
+    from clx.report._text import STALL_FREE_SOLVERS, max_steps_advice
 
     out = tmp_path / "runs" / "stiff"
     r = CliRunner().invoke(main, ["run", str(config_file), "--out", str(out), "--no-progress", "--in-process",
@@ -113,9 +113,9 @@ def test_demo_prints_the_three_controllers():
 def test_run_exit_codes_for_an_interrupt_and_failed_chunks(config_file, tmp_path, monkeypatch, cluster, raised, code,
                                                            says):
     """The same codes with and without --cluster: 130 interrupted (a rerun resumes), 1 chunks failed."""
-    import clx._cli as cli
-    import clx._cluster as cl
-    from clx._experiment.runner import WorkerFailed
+    import clx.cli._main as cli
+    import clx.experiments._cluster as cl
+    from clx.experiments._runner import WorkerFailed
 
     failure = cl.ChunksFailed(tmp_path, {3: "chunk 3 failed"}) if cluster else WorkerFailed("chunk 3 failed")
 

@@ -1,4 +1,4 @@
-"""Chunks scheduled by Dask (clx._cluster): a local cluster of 2 worker processes gives the
+"""Chunks scheduled by Dask (clx.experiments._cluster): a local cluster of 2 worker processes gives the
 single-process table; a worker killed mid-chunk is replaced and the table is complete; an
 interrupted client resumes; a chunk that always fails is reported by index after its retries.
 
@@ -20,9 +20,9 @@ import distributed  # noqa: F401 (the [cluster] extra; '.[dev]' installs it: fai
 import pandas as pd
 import pytest
 
-from clx import _cluster as cl
+from clx.experiments import _cluster as cl
 import clx.experiments as mc
-from clx._experiment.store import chunk_done
+from clx.results._store import chunk_done
 
 mc.configure_xla_cpu()  # at collection, before any test starts jax's backend
 
@@ -199,7 +199,7 @@ def test_a_chunk_that_always_fails_is_reported_and_the_others_complete(reference
 def test_a_bad_cluster_spec_is_refused_before_any_work(spec, tmp_path):
     from click.testing import CliRunner
 
-    from clx._cli import main
+    from clx.cli._main import main
 
     with pytest.raises(cl.ClusterSpecError, match="allowed: local:N"):
         cl.run_cluster(config(), tmp_path / "x", cluster=spec)
@@ -224,11 +224,11 @@ def test_the_cli_on_a_fresh_cache_compiles_once_and_the_other_worker_loads(tmp_p
     sets = [a for o in ("n_samples=8", "chunk_size=4", "t1=1.5", "output.n_save=7", "output.plots=false")
             for a in ("--set", o)]
     cfg = str(ROOT / "configs" / "default.yaml")
-    dask_run = subprocess.run([sys.executable, "-m", "clx._cli", "run", cfg, "--out", str(tmp_path / "dask"), *sets,
+    dask_run = subprocess.run([sys.executable, "-m", "clx.cli", "run", cfg, "--out", str(tmp_path / "dask"), *sets,
                                "--cluster", "local:2", "--no-progress"], env=env, capture_output=True, text=True,
                               timeout=900, cwd=ROOT)
     assert dask_run.returncode == 0, dask_run.stderr[-4000:]
-    single = subprocess.run([sys.executable, "-m", "clx._cli", "run", cfg, "--out", str(tmp_path / "single"), *sets,
+    single = subprocess.run([sys.executable, "-m", "clx.cli", "run", cfg, "--out", str(tmp_path / "single"), *sets,
                              "--no-progress"], env=dict(env, CLX_CACHE_DIR="off"), capture_output=True, text=True,
                             timeout=900, cwd=ROOT)
     assert single.returncode == 0, single.stderr[-4000:]

@@ -1,4 +1,4 @@
-"""Verdicts with stated confidence: every rule of ``clx._verdicts`` on its 95 % Clopper-Pearson bound
+"""Verdicts with stated confidence: every rule of ``clx.report._verdicts`` on its 95 % Clopper-Pearson bound
 (a case that holds, one that fails, one inconclusive where the interval straddles the threshold),
 on synthetic tables; the manifest's intervals, the sample-size request, the certified radius and
 the region-of-attraction figure. Intervals are checked against ``scipy.stats.binomtest``'s exact
@@ -16,12 +16,12 @@ from scipy import stats as sps
 from test_report import table
 from tiny_results import tiny_results
 
-from clx import _plots as P
-from clx import _verdicts as V
-from clx import _verdicts_region as VR
-from clx._cli import main, print_summary
-from clx._experiment.errors import ConfigError
-from clx._experiment.loading import load_config
+from clx.report import _plots as P
+from clx.report import _verdicts as V
+from clx.report import _verdicts_region as VR
+from clx.cli._main import main, print_summary
+from clx._errors import ConfigError
+from clx.experiments._loading import load_config
 from clx.stats import binomial_ci
 
 CONFIG = "configs/thm1_fsfb.yaml"
@@ -212,7 +212,7 @@ def test_merge_writes_the_roa_figure_and_the_initial_errors(tiny, tmp_path):
     """Re-merging the tiny folder with plots on (no simulation) draws ``plots/roa.png``; the stored
     ``e0`` (``|e(0)|`` of the simulated trajectory) equals ``|q_d(0) - q(0)|`` from the facts."""
     import clx
-    from clx._report_inputs import prepare
+    from clx.report._inputs import prepare
 
     folder = tmp_path / "thm1"
     shutil.copytree(tiny / "thm1", folder)
@@ -229,7 +229,7 @@ def test_merge_writes_the_roa_figure_and_the_initial_errors(tiny, tmp_path):
 
 
 def test_report_verdict_lines_state_their_interval(tiny, tmp_path):
-    from clx._report import report
+    from clx.report._report import report
 
     text = report([tiny], out=tmp_path / "report.md").read_text()
     lines = [ln for ln in text.splitlines() if ln.startswith("Verdict: ") and "runs" in ln]
@@ -281,9 +281,9 @@ def test_report_semiglobal_section_on_a_synthetic_folder(tmp_path):
     per 0.25-rad bin up to |e(0)| = 0.875, the last edge; gain 1 nowhere)."""
     import pathlib
 
-    from clx import _report_sections as S
-    from clx._report_inputs import Folder
-    from clx._report_text import Writer
+    from clx.report import _sections as S
+    from clx.report._inputs import Folder
+    from clx.report._text import Writer
 
     e0 = np.tile(np.repeat(np.arange(4) * 0.25 + 0.125, 200), 2)
     gain = np.repeat([1.0, 2.0], 800)

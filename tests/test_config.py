@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 import clx
-from clx import _registry
-from clx._experiment.sampled import parse_sampled
+from clx.experiments import _registry as _registry
+from clx.experiments._sampled import parse_sampled
 from clx.experiments import ConfigError, load_config
 
 BASE = {

@@ -1,4 +1,4 @@
-"""The gain conditions (clx._conditions, their one home) against an independent computation from
+"""The gain conditions (clx.controllers._conditions, their one home) against an independent computation from
 the paper's formulas (SPEC section 4; (kn01)-(kn04), (gradGains0)/(gradGains), (compGains0)/
 (compGains)), with the stack constants from a scipy solution of the regressor filter."""
 
@@ -13,7 +13,7 @@ from helpers import default_setup
 from scipy.integrate import solve_ivp
 
 import clx
-from clx._conditions import run_facts
+from clx.controllers._conditions import run_facts
 
 CONFIGS = pathlib.Path(__file__).resolve().parents[1] / "configs"
 

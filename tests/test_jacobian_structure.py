@@ -1,4 +1,4 @@
-"""The structural Jacobian pattern read from a jaxpr (``clx.jacobian_pattern``) against the
+"""The structural Jacobian pattern read from a jaxpr (``clx.solvers.jacobian_pattern``) against the
 non-zeros of ``jax.jacfwd`` at random points, and the block plan Rodas5 builds on it (colours,
 block lower-triangular order, solves) against numpy's dense solve; Rodas5 on the pattern against
 Rodas5 on the whole dense matrix."""
@@ -12,7 +12,7 @@ import pytest
 from jax.flatten_util import ravel_pytree
 
 import clx
-from clx import _block_solve as bs
+from clx.solvers import _block_solve as bs
 from helpers import all_controllers, default_setup, some_cl_term
 
 
@@ -65,7 +65,7 @@ EXACT = [_arith, _matrices, _indexing, _gather_scatter]
 
 @pytest.mark.parametrize("fun", EXACT, ids=lambda f: f.__name__)
 def test_pattern_of_each_rule_equals_the_jacobians_nonzeros(fun):
-    pattern = clx.jacobian_pattern(fun, jnp.zeros(6))
+    pattern = clx.solvers.jacobian_pattern(fun, jnp.zeros(6))
     np.testing.assert_array_equal(pattern, _nonzeros(fun, 6))
 
 
@@ -73,7 +73,7 @@ def test_loops_are_read_to_their_fixed_point():
     """A scan's outputs at every step may depend on every slice of its inputs (the slices are merged),
     so only its per-step outputs ``ys`` (rows 1-3) may hold more than the Jacobian; its final carry,
     the ``fori_loop``, the ``cond`` and the nested ``jit`` are exact."""
-    pattern = clx.jacobian_pattern(_loops, jnp.zeros(6))
+    pattern = clx.solvers.jacobian_pattern(_loops, jnp.zeros(6))
     nonzero = _nonzeros(_loops, 6)
     assert np.all(pattern >= nonzero)
     exact = [0, 4, 5, 6, 7, 8]
@@ -95,9 +95,9 @@ def test_while_loops_and_transposing_reshapes_keep_every_dependence():
                                 jax.lax.reduce(m, 0.0, lambda a, b: a * jnp.cos(b) + b, (1,))])
 
     for fun, m in ((count_down, 4), (reshaped, 6)):
-        pattern = clx.jacobian_pattern(fun, jnp.zeros(m))
+        pattern = clx.solvers.jacobian_pattern(fun, jnp.zeros(m))
         assert np.all(pattern >= _nonzeros(fun, m)), fun.__name__
-    zero_trips = clx.jacobian_pattern(count_down, jnp.zeros(4))  # at z = 0 the loop never runs
+    zero_trips = clx.solvers.jacobian_pattern(count_down, jnp.zeros(4))  # at z = 0 the loop never runs
     assert np.all(zero_trips[:, 1:] >= np.eye(3, dtype=bool))
 
 
@@ -105,11 +105,11 @@ def test_the_pattern_holds_at_every_input_not_only_the_one_given():
     """Only ``z``'s shape is read: the permutation ``sort`` applies, known at this ``z``, is not folded
     in; inside ``jit`` (a traced ``z``, as Rodas5 calls it) the pattern is the same."""
     z = jnp.array([3.0, 1.0, 2.0, 6.0, 5.0, 4.0])
-    pattern = clx.jacobian_pattern(jnp.sort, z)
+    pattern = clx.solvers.jacobian_pattern(jnp.sort, z)
     assert np.all(pattern >= _nonzeros(jnp.sort, 6))
     seen = []
-    jax.jit(lambda z: seen.append(clx.jacobian_pattern(_matrices, z)) or z)(z)
-    np.testing.assert_array_equal(seen[0], clx.jacobian_pattern(_matrices, jnp.zeros(6)))
+    jax.jit(lambda z: seen.append(clx.solvers.jacobian_pattern(_matrices, z)) or z)(z)
+    np.testing.assert_array_equal(seen[0], clx.solvers.jacobian_pattern(_matrices, jnp.zeros(6)))
 
 
 def test_values_moved_through_references_give_the_full_pattern():
@@ -118,7 +118,7 @@ def test_values_moved_through_references_give_the_full_pattern():
         ref[...] = z[:3] * 2.0
         return ref[...]
 
-    np.testing.assert_array_equal(clx.jacobian_pattern(through_a_reference, jnp.zeros(4)), np.ones((3, 4), bool))
+    np.testing.assert_array_equal(clx.solvers.jacobian_pattern(through_a_reference, jnp.zeros(4)), np.ones((3, 4), bool))
 
 
 def test_an_operation_without_a_rule_gets_every_dependence_it_could_have():
@@ -126,7 +126,7 @@ def test_an_operation_without_a_rule_gets_every_dependence_it_could_have():
         M = jnp.array([[2.0, 0.5], [0.5, 3.0]]) + jnp.diag(z[:2] ** 2)
         return jnp.concatenate([jnp.linalg.solve(M, z[2:4]), z[4:5], z[jnp.array([5, 5])]])
 
-    pattern = clx.jacobian_pattern(fun, jnp.zeros(6))
+    pattern = clx.solvers.jacobian_pattern(fun, jnp.zeros(6))
     nonzero = _nonzeros(fun, 6)
     assert np.all(pattern >= nonzero)
     np.testing.assert_array_equal(pattern[2], np.eye(6, dtype=bool)[4])  # untouched rows stay exact
@@ -148,7 +148,7 @@ def _closed_loop(ctrl, perturbation=None):
 @pytest.mark.parametrize("name", list(all_controllers()))
 def test_closed_loop_pattern_holds_every_nonzero_of_the_jacobian(name):
     fun, m = _closed_loop(all_controllers()[name])
-    pattern = clx.jacobian_pattern(fun, jnp.zeros(m))
+    pattern = clx.solvers.jacobian_pattern(fun, jnp.zeros(m))
     nonzero = _nonzeros(fun, m)
     assert np.all(pattern >= nonzero), np.argwhere(nonzero & ~pattern)
     # Extra entries only where a product meets a constant's zeros, which the analysis does not read
@@ -164,7 +164,7 @@ def test_closed_loop_pattern_with_every_robustness_input():
     levels = dict(noise_rms=1e-3, disturbance_max=0.5, coulomb=0.2, drift=0.1)
     perturbation = clx.Perturbation.from_key(jax.random.PRNGKey(3), levels, system.n, system.p)
     fun, m = _closed_loop(clx.controllers.OFBGradient(), perturbation)
-    pattern = clx.jacobian_pattern(fun, jnp.zeros(m))
+    pattern = clx.solvers.jacobian_pattern(fun, jnp.zeros(m))
     assert np.all(pattern >= _nonzeros(fun, m))
 
 
@@ -173,7 +173,7 @@ def test_fsfb_plan_is_one_nine_state_block_and_twelve_single_states():
     Y_df alone and tau_f' on the loop and itself, so W is one 9 x 9 block (q, q', theta_hat) and 12
     divisions; 10 tangents instead of 21."""
     fun, m = _closed_loop(clx.controllers.FSFB())
-    plan = bs.plan_from_pattern(clx.jacobian_pattern(fun, jnp.zeros(m)))
+    plan = bs.plan_from_pattern(clx.solvers.jacobian_pattern(fun, jnp.zeros(m)))
     core = [0, 1, 2, 3, 16, 17, 18, 19, 20]  # ravel order: q, dq, tau_f, Y_df, theta_hat
     assert [lv.blocks for lv in plan.levels] == [((0, 9),), ()]
     assert sorted(plan.order[:9]) == core
@@ -244,7 +244,7 @@ def test_rodas5_on_the_pattern_agrees_with_rodas5_on_the_dense_matrix(name):
 
     def run(structured):
         return clx.simulate(system, ctrl, traj, stack, q0=jnp.array([0.4, -0.3]), theta_hat0=jnp.zeros(5), t1=6.0,
-                            n_save=7, solver=clx.Rodas5(variant="rodas5p", structured=structured),
+                            n_save=7, solver=clx.solvers.Rodas5(variant="rodas5p", structured=structured),
                             rtol=1e-8, atol=1e-10)
 
     a, b = run(True), run(False)
@@ -261,4 +261,4 @@ def test_the_docs_example_prints_fsfbs_pattern(capsys):
     lines = capsys.readouterr().out.strip().splitlines()
     printed = np.array([[int(c) for c in line.strip(" []").split()] for line in lines])
     fun, m = _closed_loop(clx.controllers.FSFB())
-    np.testing.assert_array_equal(printed, clx.jacobian_pattern(fun, jnp.zeros(m)).astype(int))
+    np.testing.assert_array_equal(printed, clx.solvers.jacobian_pattern(fun, jnp.zeros(m)).astype(int))

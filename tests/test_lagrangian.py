@@ -12,7 +12,7 @@ import pandas as pd
 import pytest
 
 import clx
-from clx._registry import DEFAULT_TRAJECTORY, SYSTEMS, TRAJECTORIES, make_system
+from clx.experiments._registry import DEFAULT_TRAJECTORY, SYSTEMS, TRAJECTORIES, make_system
 from helpers import check_system_properties, random_states
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -288,7 +288,7 @@ def test_montecarlo_config_runs(config, n, tmp_path):
 def test_user_arm_from_a_file_runs_through_clx_run(tmp_path):
     from click.testing import CliRunner
 
-    from clx._cli import main
+    from clx.cli._main import main
 
     args = ["run", str(ROOT / "examples" / "my_arm.yaml"), "--out", str(tmp_path / "out"), "--no-progress"]
     result = CliRunner().invoke(main, args + [a for s in SMALL for a in ("--set", s)])

@@ -10,10 +10,10 @@ import pytest
 import xarray as xr
 
 import clx
-from clx._experiment import runner
-from clx._experiment.histograms import QUANTILES, histogram_quantiles
-from clx._experiment.jax_setup import configure_xla_cpu
-from clx._experiment.sampling import make_plan
+from clx.experiments import _runner as runner
+from clx.results._histograms import QUANTILES, histogram_quantiles
+from clx.experiments._jax_setup import configure_xla_cpu
+from clx.experiments._sampling import make_plan
 
 configure_xla_cpu()  # at collection, before any test starts jax's backend (see its docstring)
 
@@ -120,7 +120,7 @@ def test_kappa_is_the_theorem_constant_of_each_sampled_plant(reference):
     for i in (0, 7):
         theta = t.loc[i, [f"theta_{k}" for k in range(5)]].to_numpy(float)
         system = clx.systems.TwoLinkPlanar(theta=theta)
-        expected = clx._metrics.theorem_constant(system, clx.controllers.FSFB(**BASE["controller"]["gains"]))
+        expected = clx.simulation._metrics.theorem_constant(system, clx.controllers.FSFB(**BASE["controller"]["gains"]))
         assert t.loc[i, "kappa"] == pytest.approx(expected, rel=1e-10)
 
 
@@ -312,7 +312,7 @@ def test_three_link_m1_m2_kappa_are_the_theorem_constants_whatever_the_chunk(tmp
 
 def test_manifest_records_the_run_facts_of_every_grid_point(reference):
     m = json.loads((reference / "manifest.json").read_text())
-    assert m["controller"] == {"name": "fsfb", "cls": "clx._paper_laws.FSFB", "builtin": True}
+    assert m["controller"] == {"name": "fsfb", "cls": "clx.controllers._paper_laws.FSFB", "builtin": True}
     (facts,) = m["facts"]
     assert facts["grid_index"] == 0 and facts["n"] == 2 and facts["p"] == 5
     assert facts["stack_size"] == 6

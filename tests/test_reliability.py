@@ -25,14 +25,14 @@ from click.testing import CliRunner
 
 import clx
 import clx.experiments as ex
-from clx._cli import main as cli_main, print_summary
-from clx._experiment.errors import ConfigWarning, FolderBusy, FolderError
-from clx._experiment.guard import folder_lock
-from clx._experiment.jax_setup import configure_xla_cpu
-from clx._experiment.loading import read_yaml
-from clx._experiment.runner import _restart_rate
-from clx._experiment.sampling import make_plan
-from clx._experiment.store import chunk_path, pending_chunks, prepare_folder
+from clx.cli._main import main as cli_main, print_summary
+from clx._errors import ConfigWarning, FolderBusy, FolderError
+from clx.experiments._guard import folder_lock
+from clx.experiments._jax_setup import configure_xla_cpu
+from clx.experiments._loading import read_yaml
+from clx.experiments._runner import _restart_rate
+from clx.experiments._sampling import make_plan
+from clx.results._store import chunk_path, pending_chunks, prepare_folder
 
 configure_xla_cpu()
 
@@ -92,7 +92,7 @@ def test_resume_refuses_a_changed_user_file_naming_it(tmp_path):
 def test_user_files_cover_any_section_with_a_module_key(tmp_path):
     f = tmp_path / "law.py"
     f.write_text("x = 1\n")
-    from clx._experiment.schema import user_file_digests
+    from clx.experiments._schema import user_file_digests
 
     got = user_file_digests({"system": {"name": "a"}, "controller": {"module": str(f), "gains": {}}})
     import hashlib
@@ -148,7 +148,7 @@ def _alive(pid):
 @pytest.mark.parametrize("sig", [pytest.param(signal.SIGTERM, marks=pytest.mark.slow), signal.SIGKILL])  # slow: time
 def test_the_worker_dies_with_clx_run(tmp_path, sig):
     cfg = write_yaml(tmp_path / "c.yaml", config(n_samples=64, chunk_size=8, t1=5.0))
-    proc = subprocess.Popen([sys.executable, "-m", "clx._cli", "run", str(cfg), "--out", str(tmp_path / "out"),
+    proc = subprocess.Popen([sys.executable, "-m", "clx.cli", "run", str(cfg), "--out", str(tmp_path / "out"),
                              "--no-progress"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     try:
         deadline, workers = time.monotonic() + 240, []
@@ -177,7 +177,7 @@ def test_a_second_run_on_a_busy_folder_is_refused_naming_the_holder(tmp_path):
     out = tmp_path / "out"
     out.mkdir()
     with folder_lock(out):
-        r = subprocess.run([sys.executable, "-m", "clx._cli", "run", str(cfg), "--out", str(out), "--no-progress"],
+        r = subprocess.run([sys.executable, "-m", "clx.cli", "run", str(cfg), "--out", str(out), "--no-progress"],
                            capture_output=True, text=True, timeout=300)
         with pytest.raises(FolderBusy):  # and in process
             with folder_lock(out):
@@ -248,7 +248,7 @@ def test_pending_chunks_lists_the_folder_once(tmp_path, monkeypatch, finished):
 
 
 def test_pending_chunks_skips_the_done_ones_in_order():
-    from clx._experiment.store import PendingChunks
+    from clx.results._store import PendingChunks
 
     p = PendingChunks(10, 1, 3, {4, 9, 2})
     assert list(p) == [1, 7] and len(p) == 2 and p[1] == 7 and p[-1] == 7
@@ -274,7 +274,7 @@ def test_plants_that_are_not_positive_definite_are_refused(changes, path):
 def test_the_corner_rule_matches_random_draws_of_the_range():
     """Independent route: draw 2000 plants in the box and take the smallest eigenvalue of M over
     q2 on a grid (numpy); the box passes iff its worst corner is PD, and no draw is below it."""
-    from clx._experiment.plants import box_vertices
+    from clx.experiments._plants import box_vertices
 
     low = np.array([0.5, 0.15, 0.2, 5.3, 1.1])
     high = np.array([3.5, 0.25, 0.3, 5.3, 1.1])
@@ -419,7 +419,7 @@ def _direct_bounds(system, thetas, qs):
 
 @pytest.mark.parametrize("make", [clx.systems.TwoLinkPlanar, clx.systems.TwoLinkVertical])
 def test_inertia_bounds_equal_the_direct_route(make):
-    from clx._system import _joint_samples
+    from clx.systems._system import _joint_samples
 
     system = make()
     rng = np.random.default_rng(0)
@@ -438,7 +438,7 @@ def test_inertia_bounds_equal_the_direct_route(make):
 
 
 def test_inertia_bounds_at_n3_equal_the_direct_route():
-    from clx._system import _joint_samples
+    from clx.systems._system import _joint_samples
 
     system = clx.systems.ThreeLinkPlanar()
     thetas = np.asarray(system.theta) * (1 + 0.2 * np.random.default_rng(1).uniform(-1, 1, (3, system.p)))

@@ -1,6 +1,5 @@
 """Verdict criteria on synthetic tables built to hold / fail, and the report on tiny results folders."""
 
-import ast
 import json
 import pathlib
 import re
@@ -12,11 +11,11 @@ import pytest
 from click.testing import CliRunner
 from tiny_results import tiny_results
 
-from clx import _verdicts as V
-from clx import _verdicts_region as VR
-from clx._cli import main
-from clx._report import report
-from clx._report_inputs import MissingFactsError, load_folder
+from clx.report import _verdicts as V
+from clx.report import _verdicts_region as VR
+from clx.cli._main import main
+from clx.report._report import report
+from clx.report._inputs import MissingFactsError, load_folder
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
@@ -221,56 +220,3 @@ def test_folder_without_facts_is_refused_with_the_way_to_redo_it(tiny, tmp_path)
     assert res.exit_code != 0 and "clx resume" in res.output and "clx run" in res.output
 
 
-REPORT_MODULES = {"clx._report", "clx._report_inputs", "clx._report_analysis", "clx._report_text",
-                  "clx._report_sections", "clx._report_stack", "clx._plots", "clx._verdicts", "clx._verdicts_region",
-                  "clx._verdicts_corrected", "clx._experiment",
-                  "clx._experiment.histograms", "clx._report_robustness", "clx._stats"}
-
-
-def _clx_imports(module: str) -> set[str]:
-    """Modules of clx that ``module`` imports (parsed, not executed)."""
-    parts = module.split(".")
-    path = ROOT.joinpath(*parts)
-    file = path / "__init__.py" if path.is_dir() else path.with_suffix(".py")
-    package = parts if path.is_dir() else parts[:-1]
-    found = set()
-    for node in ast.walk(ast.parse(file.read_text())):
-        if isinstance(node, ast.ImportFrom):
-            base = package[: len(package) - node.level + 1] if node.level else []
-            target = ".".join(base + (node.module.split(".") if node.module else []))
-            if node.level == 0:
-                target = node.module
-            if not target.startswith("clx"):
-                continue
-            pieces = target.split(".")
-            found |= {".".join(pieces[:i]) for i in range(2, len(pieces)) if ROOT.joinpath(*pieces[:i]).is_dir()}
-            for alias in node.names:
-                sub = f"{target}.{alias.name}"
-                sub_path = ROOT.joinpath(*sub.split("."))
-                found.add(sub if (sub_path.with_suffix(".py").exists() or sub_path.is_dir()) else target)
-        elif isinstance(node, ast.Import):
-            found |= {a.name for a in node.names if a.name.startswith("clx")}
-    return found - {"clx"}
-
-
-def test_report_reads_only_the_store_and_has_no_import_cycle():
-    """The report and the plots reach neither the runner, the config, the registry nor the gain
-    conditions / stack solver: everything they need is in the results folder."""
-    graph, todo = {}, ["clx._report"]
-    while todo:
-        m = todo.pop()
-        if m not in graph:
-            graph[m] = _clx_imports(m)
-            todo += sorted(graph[m])
-    assert set(graph) <= REPORT_MODULES, sorted(set(graph) - REPORT_MODULES)
-    state = {}
-
-    def visit(m, stack):
-        state[m] = "open"
-        for d in graph[m]:
-            assert state.get(d) != "open", f"import cycle: {' -> '.join(stack + [m, d])}"
-            if d not in state:
-                visit(d, stack + [m])
-        state[m] = "done"
-
-    visit("clx._report", [])

@@ -6,7 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from clx._rk import can_unroll, unrolled
+from clx.solvers._rk import can_unroll, unrolled
 
 
 def _field(t, y, args):

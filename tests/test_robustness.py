@@ -9,8 +9,8 @@ import pandas as pd
 import pytest
 
 import clx
-from clx import _verdicts as V
-from clx import _verdicts_corrected as VC
+from clx.report import _verdicts as V
+from clx.report import _verdicts_corrected as VC
 from clx.experiments import ConfigError, load_config, report
 from tiny_results import ROOT, THM1, TINY, tiny_results
 
@@ -173,7 +173,7 @@ def test_report_has_robustness_and_what_holds_sections(report_runs, tmp_path):
 def test_theta_star_reach_and_stack_completion_against_numpy():
     import jax.numpy as jnp
 
-    from clx._metrics import stack_completion_time, theta_star_reach
+    from clx.simulation._metrics import stack_completion_time, theta_star_reach
 
     ts = np.linspace(0.0, 10.0, 101)
     t_c, rate, plateau = 2.0, 4.0, 3e-6

@@ -34,7 +34,7 @@ SIMULATE = """
     import json
     import jax, jax.numpy as jnp, numpy as np
     import clx
-    from clx._sharding import shard_batch, sharded_vmap, batch_sharding
+    from clx.simulation._sharding import shard_batch, sharded_vmap, batch_sharding
 
     assert jax.config.jax_enable_x64 and jax.local_device_count() == 2, jax.devices()
     system = clx.systems.TwoLinkPlanar()
@@ -78,7 +78,7 @@ def test_shard_batch_helpers_on_one_device():
     import jax.numpy as jnp
     import numpy as np
 
-    from clx._sharding import shard_batch
+    from clx.simulation._sharding import shard_batch
 
     f = shard_batch(lambda x: {"y": 2.0 * x["a"][:, None] + x["b"][:, :1]}, devices=jax.local_devices()[:1])
     a, b = np.arange(5.0), np.ones((5, 3))
@@ -116,12 +116,12 @@ def test_monte_carlo_chunks_sharded_equal_one_device(tmp_path):
 
 
 # ----------------------------------------------------------------------------------------------
-# `clx run` splits a CPU host into one device per core (CLX_HOST_DEVICES, clx._experiment.jax_setup)
+# `clx run` splits a CPU host into one device per core (CLX_HOST_DEVICES, clx.experiments._jax_setup)
 # ----------------------------------------------------------------------------------------------
 
 
 def test_host_device_count_reads_clx_host_devices(monkeypatch):
-    from clx._experiment import jax_setup
+    from clx.experiments import _jax_setup as jax_setup
 
     for auto in ("auto", "", " AUTO "):
         monkeypatch.setenv("CLX_HOST_DEVICES", auto)
@@ -137,7 +137,7 @@ def test_host_device_count_reads_clx_host_devices(monkeypatch):
 def test_usable_cores_reads_a_cgroup_cpu_quota(monkeypatch):
     import builtins
 
-    from clx._experiment import jax_setup
+    from clx.experiments import _jax_setup as jax_setup
 
     real_open = builtins.open
     for text, expected in (("250000 100000\n", 3), ("max 100000\n", None), ("50000 100000\n", 1)):
@@ -148,7 +148,7 @@ def test_usable_cores_reads_a_cgroup_cpu_quota(monkeypatch):
 
 
 def test_split_host_devices_leaves_a_given_count_and_a_started_backend_alone(monkeypatch):
-    from clx._experiment import jax_setup
+    from clx.experiments import _jax_setup as jax_setup
 
     monkeypatch.setattr(jax_setup, "_backend_started", lambda: False)
     monkeypatch.setenv("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false")
@@ -165,7 +165,7 @@ def test_split_host_devices_leaves_a_given_count_and_a_started_backend_alone(mon
 def test_clx_run_refuses_a_bad_clx_host_devices_before_any_work(tmp_path, monkeypatch):
     from click.testing import CliRunner
 
-    from clx._cli import main
+    from clx.cli._main import main
 
     monkeypatch.setenv("CLX_HOST_DEVICES", "many")
     out = tmp_path / "never"
@@ -189,7 +189,7 @@ def test_clx_run_splits_the_host_into_one_device_per_core_by_default(tmp_path):
         if devices == "1":
             env["CLX_HOST_DEVICES"] = "1"
         out = tmp_path / devices
-        r = subprocess.run([sys.executable, "-m", "clx._cli", "run", str(ROOT / "configs" / "default.yaml"), "--out", str(out),
+        r = subprocess.run([sys.executable, "-m", "clx.cli", "run", str(ROOT / "configs" / "default.yaml"), "--out", str(out),
                             "--no-progress", "--set", "n_samples=8", "--set", "chunk_size=8", "--set", "t1=2.0",
                             "--set", "output.plots=false"], cwd=ROOT, env=env, capture_output=True, text=True,
                            timeout=600)

@@ -136,7 +136,7 @@ def test_the_scan_carry_anchor_leaves_every_value_unchanged():
     """``_depending_on`` only adds a dependency (so that the segment scan's carry starts batched
     under vmap): the values are the carry's own, bit for bit, whatever the inputs hold, NaN and inf
     included, batched or not."""
-    from clx._simulate import _depending_on
+    from clx.simulation._simulate import _depending_on
 
     carry = (jnp.array([1.5, -2.0, 3.0]), jnp.int32(7), jnp.zeros((2, 2)))
     inputs = (jnp.array([jnp.nan, 1.0]), jnp.array(jnp.inf), None, "static")

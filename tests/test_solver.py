@@ -34,23 +34,23 @@ def _field(t, y, args):
 
 
 def _linear_part(t, y, args):
-    return dict(v=clx.cl_operator(1.0, G, A), w=None)
+    return dict(v=clx.solvers.cl_operator(1.0, G, A), w=None)
 
 
 def _block_part(t, y, args):
     """The CL block as before and ``w`` (nonlinear in ``v``) as a JacobianBlock."""
-    return dict(v=clx.cl_operator(1.0, G, A), w=clx.JacobianBlock())
+    return dict(v=clx.solvers.cl_operator(1.0, G, A), w=clx.solvers.JacobianBlock())
 
 
 SOLVERS = {
-    "kencarp5": (lambda: clx.IMEXKenCarp(linear_part=_linear_part, variant=5), 5),
-    "kencarp4": (lambda: clx.IMEXKenCarp(linear_part=_linear_part, variant=4), 4),
-    "kencarp5_block": (lambda: clx.IMEXKenCarp(linear_part=_block_part, variant=5, newton_steps=2), 5),
-    "kencarp5_block_one_newton_step": (lambda: clx.IMEXKenCarp(linear_part=_block_part, variant=5), 4),
-    "etdrk4": (lambda: clx.ETDRK4(linear_part=_linear_part), 4),
-    "etdrk4_no_operator": (lambda: clx.ETDRK4(), 4),  # L = 0: classical RK4 4(3)
-    "rodas5": (lambda: clx.Rodas5(), 5),  # needs no linear part: the whole Jacobian, f_t too (_field is time-varying)
-    "rodas5p": (lambda: clx.Rodas5(variant="rodas5p"), 5),
+    "kencarp5": (lambda: clx.solvers.IMEXKenCarp(linear_part=_linear_part, variant=5), 5),
+    "kencarp4": (lambda: clx.solvers.IMEXKenCarp(linear_part=_linear_part, variant=4), 4),
+    "kencarp5_block": (lambda: clx.solvers.IMEXKenCarp(linear_part=_block_part, variant=5, newton_steps=2), 5),
+    "kencarp5_block_one_newton_step": (lambda: clx.solvers.IMEXKenCarp(linear_part=_block_part, variant=5), 4),
+    "etdrk4": (lambda: clx.solvers.ETDRK4(linear_part=_linear_part), 4),
+    "etdrk4_no_operator": (lambda: clx.solvers.ETDRK4(), 4),  # L = 0: classical RK4 4(3)
+    "rodas5": (lambda: clx.solvers.Rodas5(), 5),  # needs no linear part: the whole Jacobian, f_t too (_field is time-varying)
+    "rodas5p": (lambda: clx.solvers.Rodas5(variant="rodas5p"), 5),
 }
 
 
@@ -86,26 +86,26 @@ def test_a_jacobian_block_takes_a_stiff_time_varying_forcing_implicitly():
 
     def final_error(linear_part):
         sol = diffrax.diffeqsolve(
-            diffrax.ODETerm(field), clx.IMEXKenCarp(linear_part=linear_part), 0.0, 1.0, 0.01, dict(v=jnp.zeros(1)),
+            diffrax.ODETerm(field), clx.solvers.IMEXKenCarp(linear_part=linear_part), 0.0, 1.0, 0.01, dict(v=jnp.zeros(1)),
             stepsize_controller=diffrax.ConstantStepSize(), max_steps=200,
         )
         return abs(float(sol.ys["v"][-1, 0]) - np.sin(1.0))
 
-    block = final_error(lambda t, y, a: dict(v=clx.JacobianBlock()))
-    additive = final_error(lambda t, y, a: dict(v=clx.cl_operator(D, jnp.eye(1), jnp.eye(1))))
+    block = final_error(lambda t, y, a: dict(v=clx.solvers.JacobianBlock()))
+    additive = final_error(lambda t, y, a: dict(v=clx.solvers.cl_operator(D, jnp.eye(1), jnp.eye(1))))
     assert block < 1e-9, block
     assert additive > 1e3 * block, (additive, block)
 
 
 def test_etdrk4_refuses_a_jacobian_block():
     with pytest.raises(ValueError, match="JacobianBlock"):
-        diffrax.diffeqsolve(diffrax.ODETerm(_field), clx.ETDRK4(linear_part=_block_part), 0.0, 0.1, 0.05,
+        diffrax.diffeqsolve(diffrax.ODETerm(_field), clx.solvers.ETDRK4(linear_part=_block_part), 0.0, 0.1, 0.05,
                             _exact(jnp.asarray(0.0)), stepsize_controller=diffrax.ConstantStepSize())
 
 
 def test_phi_functions_match_the_exponential_of_an_augmented_matrix():
     zs = np.array([-700.0, -37.0, -3.0, -1.0, -0.999, -0.3, -1e-9, 0.0, 1e-7, 0.5, 0.9999, 1.0001, 2.0])
-    got = np.stack([np.asarray(x) for x in clx.phi_functions(jnp.asarray(zs))], axis=1)
+    got = np.stack([np.asarray(x) for x in clx.solvers.phi_functions(jnp.asarray(zs))], axis=1)
     for z, row in zip(zs, got):
         M = np.zeros((4, 4))
         M[0, 0], M[0, 1], M[1, 2], M[2, 3] = z, 1.0, 1.0, 1.0
@@ -162,7 +162,7 @@ class _PDOnly(AbstractEstimateStateLaw):
 def test_a_law_without_structure_runs_on_the_explicit_path_and_on_rodas5():
     ctrl = _PDOnly()
     system, _, _ = default_setup()
-    ops = clx.closed_loop_linear_part(0.0, _run(ctrl, "tsit5", t1=1.0, rtol=1e-8).final_state, (system, ctrl, None, None))
+    ops = clx.simulation.closed_loop_linear_part(0.0, _run(ctrl, "tsit5", t1=1.0, rtol=1e-8).final_state, (system, ctrl, None, None))
     assert all(leaf is None for leaf in jax.tree_util.tree_leaves(ops, is_leaf=lambda x: x is None))
     ref = _run(ctrl, "tsit5", t1=1.0, rtol=1e-8)
     for solver in ("kencarp5", "rodas5"):  # Rodas5 needs no structure: it linearises the whole loop
@@ -223,10 +223,10 @@ def test_rodas5_rejects_a_step_whose_unpivoted_elimination_breaks_down():
     y0 = jnp.array([1.0, 0.5])
     dt0 = 1.0 / (gamma * float(J[0, 0]))
     term = diffrax.ODETerm(lambda t, y, args: J @ y)
-    _, y_error, _, _, _ = clx.Rodas5().step(term, 0.0, dt0, y0, None, None, False)
+    _, y_error, _, _, _ = clx.solvers.Rodas5().step(term, 0.0, dt0, y0, None, None, False)
     assert not np.all(np.isfinite(np.asarray(y_error)))
     t1 = 3.0
-    sol = diffrax.diffeqsolve(term, clx.Rodas5(), 0.0, t1, dt0, y0,
+    sol = diffrax.diffeqsolve(term, clx.solvers.Rodas5(), 0.0, t1, dt0, y0,
                               stepsize_controller=diffrax.PIDController(rtol=1e-10, atol=1e-12), max_steps=10_000)
     assert int(sol.stats["num_rejected_steps"]) >= 1
     np.testing.assert_allclose(sol.ys[-1], scipy.linalg.expm(t1 * np.asarray(J)) @ np.asarray(y0), rtol=1e-8)

@@ -89,7 +89,7 @@ from hypothesis import HealthCheck, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
 from clx._misc import errors_as_nan  # noqa: E402
-from clx._stack import rank_deficient, schedule, segments, stack_rank_deficient  # noqa: E402
+from clx.stacks._stack import rank_deficient, schedule, segments, stack_rank_deficient  # noqa: E402
 
 ISSUE_STACK = dict(times=np.linspace(0.314159265, 6.283185307, 20), period=6.283185307)  # issue 10, item 1
 
@@ -248,7 +248,7 @@ def test_lambda_min_stack_counts_only_recorded_instants():
 
 # --- a stack filter known before the run is solved outside the run's program -----------------------
 
-from clx._stack import _solve_filter  # noqa: E402
+from clx.stacks._stack import _solve_filter  # noqa: E402
 from helpers import count_while_loops  # noqa: E402
 
 

@@ -19,7 +19,7 @@ from click.testing import CliRunner
 
 import clx
 import clx.experiments as ex
-from clx._cli import main
+from clx.cli._main import main
 
 EXAMPLES = pathlib.Path(__file__).resolve().parent.parent / "examples"
 N = 3

@@ -17,7 +17,8 @@ import numpy as np
 import pytest
 
 import clx
-from clx._user import UserCodeError, check_user_controller, check_user_trajectory, load_user_controller
+from clx.experiments._registry import load_user_controller
+from clx.simulation._user_check import UserCodeError, check_user_controller, check_user_trajectory
 from helpers import AbstractEstimateStateLaw
 
 EXAMPLES = pathlib.Path(__file__).resolve().parent.parent / "examples"

@@ -118,7 +118,7 @@ def test_fsfb_torque_does_depend_on_velocity():
 
 def test_ofb_controller_is_never_given_velocity():
     ctrl = clx.controllers.OFBGradient()
-    from clx._closed_loop import measure
+    from clx.simulation._closed_loop import measure
 
     assert measure(ctrl, jnp.zeros(2), jnp.ones(2)).dq is None
     assert measure(clx.controllers.FSFB(), jnp.zeros(2), jnp.ones(2)).dq is not None

@@ -1,0 +1,95 @@
+"""The controller contract: what a law sees and what it must give back.
+
+A controller never sees the plant: the simulation hands it a ``Measurement`` (``q`` and, only for
+full-state controllers, ``dq``), the desired signals, its filters and the stack's CL term, and it
+returns the torque and the time derivative of its own internal state. Users write their own laws
+against ``AbstractController``; the paper's three laws are in ``_paper_laws``.
+"""
+
+import abc
+from typing import ClassVar
+
+import equinox as eqx
+import jax.numpy as jnp
+
+from ..stacks._stack import CLTerm
+from .._types import Array, JointVector, ParamVector, Regressor, Scalar
+
+
+class Measurement(eqx.Module):
+    """What the sensors give the controller. ``dq`` is ``None`` for output-feedback laws."""
+
+    q: JointVector
+    dq: JointVector | None
+
+
+class Desired(eqx.Module):
+    """Desired signals at time t: ``q_d`` and derivatives, ``Y_d`` and (if needed) ``d/dt Y_d``."""
+
+    qd: JointVector
+    dqd: JointVector
+    ddqd: JointVector
+    Yd: Regressor
+    dYd: Regressor | None
+
+
+class Filters(eqx.Module):
+    """Filtered torque ``tau_f`` and filtered desired regressor ``Y_df`` (both known to the controller)."""
+
+    tau_f: JointVector
+    Y_df: Regressor
+
+
+class AbstractController(eqx.Module):
+    """Interface every controller implements.
+
+    ``uses_velocity``: whether ``Measurement.dq`` is given. ``needs_regressor_rate``: whether the
+    law needs ``d/dt Y_d`` (hence ``q_d'''``). ``theorem``: which of the paper's claims it is
+    measured against (``"thm1"``, ``"thm2"``, ``"thm3"`` or ``None`` for baselines).
+    """
+
+    beta: eqx.AbstractVar[Array]
+    k_theta: eqx.AbstractVar[Array]
+
+    uses_velocity: ClassVar[bool]
+    needs_regressor_rate: ClassVar[bool] = False
+    theorem: ClassVar[str | None] = None
+
+    @abc.abstractmethod
+    def init(self, meas: Measurement, des: Desired, theta_hat0: ParamVector): ...
+
+    @abc.abstractmethod
+    def theta_hat(self, state, meas: Measurement, des: Desired) -> ParamVector: ...
+
+    @abc.abstractmethod
+    def control(self, t, state, meas: Measurement, des: Desired, filters: Filters, cl: CLTerm):
+        """Return ``(tau, d state / dt)``."""
+
+    def record_value(self, meas: Measurement, des: Desired) -> Scalar:
+        """Value stored with each stack entry (FSFB: ``rho_1(|x(t_i)|)``)."""
+        return jnp.zeros((), meas.q.dtype)
+
+    def record_regressor(self, state, filters: Filters, meas: Measurement) -> Regressor | None:
+        """Regressor stored with each stack entry; ``None``: the offline desired-state ``Y_df(t_i)``.
+        ``meas`` is what the controller measures at ``t_i`` (integral-CL baseline: ``Y_f(t_i)``)."""
+        return None
+
+    @abc.abstractmethod
+    def error_vector(self, state, q: JointVector, dq: JointVector, des: Desired, theta: ParamVector) -> Array:
+        """The theorem's error vector (``y`` or ``v``); analysis only, it may use the velocity."""
+
+    @abc.abstractmethod
+    def kappa(self, m1: float, m2: float, n: int, p: int) -> Scalar:
+        """The theorem's overshoot constant ``sqrt(lambda2 / lambda1)``."""
+
+    def check_dims(self, n: int, p: int) -> None:
+        """Raise ValueError if a vector gain does not match the plant (called at trace time)."""
+
+    def cl_gain(self, state):
+        """Optional: where the CL term's linear part sits, for a solver that treats it exactly.
+
+        A pytree like ``state``: at the one leaf ``v`` whose rate contains
+        ``k_theta G sum_i Y_i^T (U_i - Y_i th)`` with ``th = v + (terms free of v)``, the
+        symmetric positive-definite ``p x p`` gain ``G``; ``None`` at every other leaf. The
+        default ``None``: the law exposes no structure and is integrated explicitly."""
+        return None

@@ -1,0 +1,112 @@
+"""What keeps a results folder to one run at a time and a worker from outliving its run.
+
+``folder_lock``: an ``fcntl.flock`` on ``DIR/.clx-lock``, exclusive for a single-process run,
+shared by the processes of a multi-process run (each also holds ``DIR/.clx-lock-p<index>``
+exclusively); the lock file holds the holder's pid, host and start time, which a refused run
+prints. The kernel drops the lock when the holder dies, however it dies (a stale file is no lock).
+
+``die_with_parent``: the worker asks Linux to SIGKILL it when its parent dies
+(``prctl(PR_SET_PDEATHSIG)``), and a thread also polls ``getppid`` (other systems, and the window
+before the prctl), so a SIGTERM/SIGKILL'd ``clx run`` leaves no worker computing.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import json
+import os
+import pathlib
+import platform
+import signal
+import sys
+import threading
+import time
+
+from .._errors import FolderBusy, FolderError
+from ..results._store import LOCK_PREFIX, now
+
+try:
+    import fcntl
+except ImportError:  # pragma: no cover (not POSIX: no locking)
+    fcntl = None
+
+PR_SET_PDEATHSIG = 1
+
+
+def _holders(out: pathlib.Path) -> str:
+    found = []
+    for f in sorted(out.glob(LOCK_PREFIX + "*")):
+        try:
+            info = json.loads(f.read_text() or "{}")
+        except (OSError, ValueError):
+            continue
+        if info:
+            found.append(f"pid {info.get('pid')} on {info.get('host')} since {info.get('since')}"
+                         + (f" (process {info['process_index']} of {info['process_count']})"
+                            if info.get("process_count", 1) > 1 else ""))
+    return "; ".join(found) or "a process that wrote no details"
+
+
+def _lock(path: pathlib.Path, mode: int, out: pathlib.Path) -> int:
+    try:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    except OSError as err:
+        raise FolderError([("--out", f"cannot write the lock file {path}: {err.strerror or err}")]) from None
+    try:
+        fcntl.flock(fd, mode | fcntl.LOCK_NB)
+    except BlockingIOError:
+        os.close(fd)
+        raise FolderBusy(f"{out} is in use by another clx run ({_holders(out)}); wait for it to finish or stop "
+                         "it (a killed run releases the folder at once), or use another --out") from None
+    return fd
+
+
+def _write_holder(fd: int, process_index: int, process_count: int) -> None:
+    info = dict(pid=os.getpid(), host=platform.node(), since=now(), process_index=process_index,
+                process_count=process_count)
+    os.ftruncate(fd, 0)
+    os.pwrite(fd, json.dumps(info).encode(), 0)
+
+
+@contextlib.contextmanager
+def folder_lock(out, process_index: int = 0, process_count: int = 1):
+    """Hold the lock of results folder ``out`` (see the module docstring); raises ``FolderBusy``
+    naming the holder when another run holds it."""
+    out = pathlib.Path(out)
+    if fcntl is None:
+        yield
+        return
+    fds = []
+    try:
+        if process_count == 1:
+            fds.append(_lock(out / LOCK_PREFIX, fcntl.LOCK_EX, out))
+            _write_holder(fds[-1], process_index, process_count)
+        else:
+            fds.append(_lock(out / LOCK_PREFIX, fcntl.LOCK_SH, out))
+            fds.append(_lock(out / f"{LOCK_PREFIX}-p{process_index}", fcntl.LOCK_EX, out))
+            _write_holder(fds[-1], process_index, process_count)
+        yield
+    finally:
+        for fd in reversed(fds):
+            with contextlib.suppress(OSError):
+                if fd == fds[-1]:
+                    os.ftruncate(fd, 0)
+                os.close(fd)
+
+
+def die_with_parent(parent_pid: int, poll_s: float = 1.0) -> None:
+    """Make this process exit when ``parent_pid`` (its parent) is gone."""
+    if sys.platform.startswith("linux"):
+        with contextlib.suppress(Exception):  # noqa: BLE001 (no libc: the poll below still works)
+            ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
+    if os.getppid() != parent_pid:  # the parent died before the prctl
+        os._exit(1)
+
+    def watch():
+        while True:
+            time.sleep(poll_s)
+            if os.getppid() != parent_pid:
+                os._exit(1)
+
+    threading.Thread(target=watch, name="clx-parent-watch", daemon=True).start()

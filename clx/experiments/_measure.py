@@ -1,0 +1,223 @@
+"""Batched simulate + per-sample measurement: ``measure_sample`` is the one function that turns a
+sample's inputs into its measurements (simulation, final errors, rates, certified rate, kappa,
+stack floor, the config's success rule, histogram bins); ``batch_function`` vmaps it, and
+``measure_chunk`` runs a chunk through it and lays the results out as table rows and arrays.
+
+Success (the summary's ``success`` column) is the config's rule: status ok and the final errors
+at most ``success.e_final`` / ``success.theta_tilde_final`` (a verdict's own rules are in
+``clx.report._verdicts``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pandas as pd
+
+from ._cache import enable_compilation_cache
+from ..simulation._metrics import (
+    corrected_claim_metrics,
+    run_metrics,
+    shifted_error_norm,
+    stack_completion_time,
+    stack_fixed_point,
+    stack_floor,
+    theta_star_reach,
+    theta_star_tolerance,
+)
+from ..simulation._perturbation import Perturbation, PerturbationLevels
+from ..simulation._sharding import shard_batch
+from ..simulation._simulate import STATUS_NAMES, simulate
+from ..results._histograms import SIGNALS, count_bins
+from ._sampling import Plan
+
+METRIC_COLUMNS = ("e_final", "theta_tilde_final", "rate_e", "rate_theta", "rate_y", "certified_rate")
+# SPEC section 7's corrected claims, about the CL fixed point theta* (``corrected_claim_metrics``)
+CORRECTED_COLUMNS = ("theta_star_error_final", "rate_theta_star", "certified_rate_star", "theta_star_floor",
+                     "ultimate_bound", "t_reach_star", "rate_reach_star", "theta_star_tol")
+FLOAT_COLUMNS = (METRIC_COLUMNS + ("kappa", "lambda_min_stack", "stack_floor", "y0_norm", "e_max", "t_end")
+                 + CORRECTED_COLUMNS)
+INITIAL_COLUMNS = ("e0", "theta_tilde0")  # |e(0)|, |theta_tilde(0)|: the region-of-attraction axes
+_COMPILED: dict = {}  # Plan.cache_key() -> CompiledBatch, a few per process
+
+
+def log10_bins(series, lo: float, hi: float, bins: int):
+    """Bin index of ``log10 series`` in ``bins`` equal bins over ``[lo, hi]`` (traceable); values
+    outside go to the edge bins, NaN (no value: the run failed before) to ``-1``."""
+    b = jnp.floor((jnp.log10(series) - lo) / ((hi - lo) / bins))
+    index = jnp.clip(jnp.nan_to_num(b, nan=0.0, posinf=bins - 1, neginf=0), 0, bins - 1)
+    return jnp.where(jnp.isnan(series), -1, index).astype(jnp.int32)
+
+
+def measure_sample(plan: Plan, inputs: dict) -> dict:
+    """Simulate and measure one sample (traceable; ``inputs`` as from ``Plan.sample_inputs``,
+    one row)."""
+    cfg = plan.config
+    system = eqx.tree_at(lambda s: s.theta, plan.system, inputs["theta"])
+    gains = {**cfg.fixed_gains(), **{k: inputs[f"gain.{k}"] for k in plan.gain_names}}
+    ctrl = plan.make_controller(gains)
+    sol = simulate(
+        system, ctrl, plan.sample_trajectory(inputs), plan.stack, q0=inputs["q0"], theta_hat0=inputs["theta_hat0"],
+        dq0=inputs["dq0"], t1=cfg.t1, ts=plan.ts, rtol=cfg.solver.rtol, atol=cfg.solver.atol,
+        max_steps=cfg.solver.max_steps, divergence_bound=cfg.solver.divergence_bound,
+        solver=cfg.solver.method, lockstep=cfg.solver.lockstep,
+        perturbation=sample_perturbation(plan, inputs),
+    )
+    e_norm = jnp.linalg.norm(sol.e, axis=-1)
+    th_norm = jnp.linalg.norm(sol.theta_tilde, axis=-1)
+    try:
+        kappa = jnp.asarray(ctrl.kappa(inputs["m1"], inputs["m2"], plan.n, plan.p), jnp.float64)
+    except NotImplementedError:
+        kappa = jnp.asarray(jnp.nan)
+    metrics = run_metrics(sol.ts, e_norm, th_norm, sol.y_norm, kappa, sol.status)
+    success = sol.status == 0
+    if cfg.success.e_final is not None:
+        success &= metrics["e_final"] <= cfg.success.e_final
+    if cfg.success.theta_tilde_final is not None:
+        success &= metrics["theta_tilde_final"] <= cfg.success.theta_tilde_final
+    corrected = corrected_metrics(plan, sol, system.theta, kappa)
+    lo, hi = cfg.output.hist_range
+    series = jnp.stack([e_norm, th_norm, sol.y_norm])  # (signal, time), in SIGNALS order
+    return dict(
+        status=sol.status,
+        success=success,
+        t_end=sol.t_end,
+        num_steps=sol.num_steps,
+        assumption1=sol.assumption1,
+        lambda_min_stack=sol.lambda_min_stack,
+        stack_floor=stack_floor(sol.stack_Y, sol.stack_U, sol.stack_recorded, system.theta),
+        kappa=kappa,
+        y0_norm=sol.y_norm[0],
+        e0=e_norm[0],
+        theta_tilde0=th_norm[0],
+        e_max=jnp.nanmax(e_norm),
+        **metrics,
+        **corrected,
+        bins=log10_bins(series, lo, hi, cfg.output.hist_bins),
+        traj=dict(q=sol.q, dq=sol.dq, e=sol.e, tau=sol.tau, theta_hat=sol.theta_hat, theta_tilde=sol.theta_tilde,
+                  y_norm=sol.y_norm),
+    )
+
+
+def sample_perturbation(plan: Plan, inputs: dict) -> Perturbation | None:
+    """The sample's robustness inputs (``None`` without a ``perturbation`` section: the exact
+    loop): its levels from ``inputs["perturbation.<level>"]``, its waveforms from its key."""
+    if not plan.perturbed:
+        return None
+    names = PerturbationLevels.__dataclass_fields__
+    levels = PerturbationLevels(**{k: inputs[f"perturbation.{k}"] for k in names})
+    return Perturbation.from_key(inputs["perturbation_key"], levels, plan.n, plan.p,
+                                 num_tones=plan.config.perturbation.num_tones)
+
+
+def corrected_metrics(plan: Plan, sol, theta, kappa) -> dict:
+    """SPEC section 7's per-sample columns (``CORRECTED_COLUMNS`` and ``ultimate_bound_holds``),
+    about ``theta*`` of the active window at t1. The error vector about ``theta*`` comes from the
+    saved norms (``shifted_error_norm``: no saved state, so the per-sample cost stays a few
+    vector operations per saved time)."""
+    cfg = plan.config
+    theta_star = stack_fixed_point(sol.stack_Y, sol.stack_U, sol.stack_recorded)
+    y_star = shifted_error_norm(sol.y_norm, sol.theta_tilde, sol.theta_hat, theta_star)
+    period = None if plan.stack.refresh is None else float(plan.stack.refresh.period)
+    t_complete = stack_completion_time(jnp.asarray(plan.stack.times), sol.stack_recorded, period)
+    out = corrected_claim_metrics(sol.ts, sol.theta_hat, y_star, sol.stack_Y, sol.stack_U, sol.stack_recorded,
+                                  theta, kappa, t_complete, sol.status)
+    out.pop("floor_final")  # = theta_tilde_final
+    tol = theta_star_tolerance(theta, cfg.solver.rtol, cfg.solver.atol)
+    dist = jnp.linalg.norm(sol.theta_hat - theta_star, axis=-1)
+    return dict(**out, **theta_star_reach(sol.ts, dist, t_complete, tol), theta_star_tol=tol)
+
+
+def batch_function(plan: Plan):
+    """``inputs -> outputs``: ``measure_sample`` vmapped over the leading axis of every input.
+    Wrap it with ``jax.jit`` (or ``clx.experiments.shard_batch``) and hand it to
+    ``run_chunk(plan, c, executor=...)``."""
+    return jax.vmap(lambda inputs: measure_sample(plan, inputs))
+
+
+@dataclasses.dataclass(frozen=True)
+class CompiledBatch:
+    fn: object
+    compile_time_s: float
+    reused: bool
+    devices: int = 1  # how many devices a chunk is split over
+
+
+def compile_batch(plan: Plan) -> CompiledBatch:
+    """``jax.jit(batch_function(plan))`` compiled ahead of time for the chunk shape (timed), split
+    over this host's devices when it has several. Kept in a small in-process cache keyed by the
+    config's fingerprint, so a rerun in the same process (a resume, a test) does not compile again
+    (then ``reused`` and ``compile_time_s == 0``)."""
+    key = plan.cache_key()
+    if key in _COMPILED:
+        return dataclasses.replace(_COMPILED[key], compile_time_s=0.0, reused=True)
+    enable_compilation_cache()  # CLX_CACHE_DIR (default ~/.cache/clx/jax; "off" disables)
+    example = plan.sample_inputs(plan.chunk_indices(0)[0])
+    t0 = time.perf_counter()
+    devices = jax.local_devices()[: max(1, plan.chunk_size)]  # never more devices than a chunk has runs
+    if len(devices) > 1:  # the chunk's batch axis split over this host's devices
+        fn = shard_batch(batch_function(plan), devices).compile(example)
+    else:
+        fn = jax.jit(batch_function(plan)).lower(example).compile()
+    compiled = CompiledBatch(fn=fn, compile_time_s=time.perf_counter() - t0, reused=False, devices=len(devices))
+    while len(_COMPILED) >= 4:
+        _COMPILED.pop(next(iter(_COMPILED)))
+    _COMPILED[key] = compiled
+    return compiled
+
+
+@dataclasses.dataclass(frozen=True)
+class ChunkResult:
+    """One chunk's rows (``table``), its arrays for the ``.npz`` (histograms, trajectories), the
+    wall time of its batch call and its counts by status."""
+
+    table: pd.DataFrame
+    arrays: dict
+    n_valid: int
+    wall_s: float
+    counts: dict
+
+
+def measure_chunk(plan: Plan, c: int, fn) -> ChunkResult:
+    """Run chunk ``c`` of ``plan`` through the batch function ``fn`` and lay out its results;
+    padding rows are dropped."""
+    cfg = plan.config
+    indices, n_valid = plan.chunk_indices(c)
+    inputs = plan.sample_inputs(indices)
+    t0 = time.perf_counter()
+    out = jax.device_get(fn(inputs))
+    wall = time.perf_counter() - t0
+    v = slice(0, n_valid)
+    idx = indices[v]
+    grid_index = idx // cfg.n_samples
+
+    status = np.asarray(out["status"])[v]
+    cols = {"sample": idx.astype(np.int64)}
+    if cfg.n_grid > 1:
+        cols["grid_point"] = grid_index.astype(np.int64)
+    cols["status"] = np.asarray(STATUS_NAMES, dtype=object)[status]
+    cols["success"] = np.asarray(out["success"])[v].astype(bool)
+    cols["assumption1"] = np.asarray(out["assumption1"])[v].astype(bool)
+    cols["ultimate_bound_holds"] = np.asarray(out["ultimate_bound_holds"])[v].astype(bool)
+    for name in FLOAT_COLUMNS + INITIAL_COLUMNS:
+        cols[name] = np.asarray(out[name], np.float64)[v]
+    cols["num_steps"] = np.asarray(out["num_steps"], np.int64)[v]
+    cols.update({k: val[v] for k, val in plan.input_columns(inputs).items()})
+    cols["m1"], cols["m2"] = inputs["m1"][v], inputs["m2"][v]
+
+    bins = np.asarray(out["bins"])[v]  # (S, signal, time)
+    assert bins.shape[1] == len(SIGNALS)
+    points, counts, missing = count_bins(bins, grid_index, cfg.output.hist_bins)
+    arrays = dict(grid_points=points, counts=counts, missing=missing, n_samples=np.int64(len(idx)))
+    keep = idx < cfg.output.n_trajectories
+    if np.any(keep):
+        arrays["traj_sample"] = idx[keep]
+        for name, val in out["traj"].items():
+            arrays[f"traj_{name}"] = np.asarray(val)[v][keep]
+    counts = {name: int(np.sum(status == k)) for k, name in enumerate(STATUS_NAMES)}
+    return ChunkResult(table=pd.DataFrame(cols), arrays=arrays, n_valid=int(n_valid), wall_s=wall, counts=counts)

@@ -1,0 +1,260 @@
+"""The config schema: pydantic v2 models, what they derive (grid, chunks) and build (system, stack).
+
+Every section forbids unknown keys. An invalid config is refused, before any work starts, with a
+``ConfigError`` that lists each problem as ``dotted.path: what is wrong; what is allowed``.
+
+Schema (defaults in brackets)::
+
+    name: str                                  required; names the default output folder
+    description: str                           [""]
+    seed: int >= 0                             [0]
+    n_samples: int > 0                         required; samples PER GRID POINT, or
+               {accuracy: eps, confidence: 1 - delta}  the Chernoff/Hoeffding count
+                                               ceil(ln(2/delta) / (2 eps^2)) (clx.stats.chernoff_sample_size);
+                                               the resolved config records the count as n_samples
+                                               and the request as n_samples_request
+    chunk_size: int > 0                        [min(1024, total samples)]
+    t1: float > 0                              required (seconds)
+    system:     {name: str, module: file.py, <overrides of the system, e.g. theta: [...]>}
+                name: a registered system (clx.experiments._registry.SYSTEMS), or with ``module`` the class /
+                factory defined in that Python file (path relative to the config file)
+    trajectory: {name: str, module: file.py, <its fields, e.g. amplitude: [...]>}   [the system's default]
+                name: a registered trajectory, or with ``module`` the class / factory in that file;
+                a field given as a distribution ({uniform: [...]}, ...) is drawn per run
+    controller: {name: str (clx.experiments._registry.CONTROLLERS), module: file.py, gains: {<gain>: value}}
+                gain keys are the controller class's fields; a value is a number, a list
+                (vector gain), a list of lists (matrix gain), a distribution or a grid; with
+                ``module``, ``name`` is the user's class / factory in that file (see
+                ``user_sections.py``; a Python object can take its place: ``load_config(...,
+                controller=MyLaw)``)
+    stack:      {times: [t1, ..., tN] | {linspace: [start, stop, N]}, refresh: null | {period: T}}
+    sampling:   q0 [0.0], theta ["nominal"], theta_hat0 [0.0], dq0 [0.0],
+                violate_assumption1: bool [false]  (needed to give a non-zero dq0)
+    solver:     {method [auto] (auto | tsit5 | kencarp5 | kencarp5_arm | kencarp4 | etdrk4 | rodas5 | rodas5p),
+                 rtol [1e-6], atol [1e-8], max_steps [100000], divergence_bound [1e6],
+                 lockstep [false] (every run of a chunk takes the chunk's steps: see clx.simulate)}
+    output:     {n_save [101], n_trajectories [8], hist_bins [240], hist_range [[-14, 6]],
+                 plots [true]}
+    success:    {e_final [0.01], theta_tilde_final [null]}   a sample succeeds when its status
+                is ok and its final errors are at most these (null: not required)
+    perturbation: null | {noise_rms [0], noise_cutoff [30], disturbance_max [0],
+                disturbance_cutoff [5], coulomb [0], coulomb_eps [0.05], drift [0],
+                drift_omega [0.1], num_tones [16]}   robustness inputs (``clx.PerturbationLevels``,
+                SPEC section 7); each level a sampled scalar (a number, a distribution or a grid,
+                not normal); absent: the exact loop. Waveforms drawn per sample from its key.
+
+
+Sampled values: see ``sampled.py``. Sweeps: the grid is the outer product of all grid axes (in
+config order: controller gains, then sampling entries); ``n_samples`` runs at every grid point,
+with the same random inputs at every grid point (common random numbers).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import pathlib
+import re
+from typing import Annotated, Any
+
+import numpy as np
+import yaml
+from pydantic import AfterValidator, BeforeValidator, Field, PrivateAttr, model_validator
+
+from ._registry import DEFAULT_TRAJECTORY, make_system
+from ..stacks._stack import Refresh, Stack
+from ._sampled import Sampled, plain_data
+from ._sections import (ControllerConfig, LinspaceTimes, OutputConfig, PerturbationConfig, SampleSizeRequest,
+                       SamplingConfig, SolverConfig, StackConfig, Strict, SuccessConfig, SystemConfig, TrajectoryConfig,
+                       perturbation_entries, request_problem, resolve_n_samples)
+from . import _user_sections as user_sections
+
+
+def _check_name(name: str) -> str:
+    """A name is one folder name under the runs folder: no path separators, no ``..``."""
+    if not SAFE_NAME.fullmatch(name):
+        raise ValueError(f"{name!r} is not a plain folder name; allowed: letters, digits, '-', '_' and '.', not "
+                         "starting with '.' (it names runs/<name>-<time>; use --out to write elsewhere)")
+    return name
+
+
+SAFE_NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.\-]*")
+
+
+class ExperimentConfig(Strict):
+    name: Annotated[str, AfterValidator(_check_name)] = Field(min_length=1)
+    description: str = ""
+    seed: int = Field(0, ge=0)
+    n_samples: Annotated[int, BeforeValidator(resolve_n_samples)] = Field(gt=0)
+    n_samples_request: SampleSizeRequest | None = None
+    chunk_size: int | None = Field(None, gt=0)
+    t1: float = Field(gt=0)
+    system: SystemConfig
+    trajectory: TrajectoryConfig = Field(default_factory=TrajectoryConfig)
+    controller: ControllerConfig
+    stack: StackConfig = Field(default_factory=StackConfig)
+    sampling: SamplingConfig = Field(default_factory=SamplingConfig)
+    solver: SolverConfig = Field(default_factory=SolverConfig)
+    output: OutputConfig = Field(default_factory=OutputConfig)
+    success: SuccessConfig = Field(default_factory=SuccessConfig)
+    # A law / trajectory given as a Python object (a notebook cell) instead of a file or a name.
+    _controller_object: Any = PrivateAttr(default=None)
+    _trajectory_object: Any = PrivateAttr(default=None)
+    perturbation: PerturbationConfig | None = None
+
+    @model_validator(mode="before")
+    @classmethod
+    def _record_request(cls, data):
+        """Keep a valid ``n_samples: {accuracy, confidence}`` as ``n_samples_request``."""
+        if isinstance(data, dict) and isinstance(data.get("n_samples"), dict) and "n_samples_request" not in data:
+            if request_problem(data["n_samples"]) is None:
+                data = {**data, "n_samples_request": dict(data["n_samples"])}
+        return data
+
+    @model_validator(mode="after")
+    def _request_matches(self):
+        if self.n_samples_request is not None and self.n_samples != self.n_samples_request.count:
+            raise ValueError(
+                f"n_samples_request: accuracy {self.n_samples_request.accuracy:g}, confidence "
+                f"{self.n_samples_request.confidence:g} needs n_samples = {self.n_samples_request.count}, but n_samples "
+                f"is {self.n_samples}; give one of them (drop n_samples_request to run another count)")
+        return self
+
+    # ---- derived -------------------------------------------------------------------------
+
+    def grid_axes(self) -> list[tuple[str, Sampled]]:
+        """Sweep axes ``(dotted path, Sampled)`` in outer-product order."""
+        axes = [(f"controller.gains.{k}", v) for k, v in self.controller.gains.items() if v.is_grid]
+        axes += [(f"sampling.{k}", v) for k, v in self.sampling.entries().items() if v.is_grid]
+        axes += [(f"perturbation.{k}", v) for k, v in perturbation_entries(self.perturbation).items() if v.is_grid]
+        return axes
+
+    @property
+    def grid_shape(self) -> tuple[int, ...]:
+        return tuple(len(v.params) for _, v in self.grid_axes())
+
+    @property
+    def n_grid(self) -> int:
+        return math.prod(self.grid_shape)  # a Python int: no int64 overflow for absurd grids
+
+    @property
+    def n_total(self) -> int:
+        return self.n_grid * self.n_samples
+
+    @property
+    def resolved_chunk_size(self) -> int:
+        return self.chunk_size if self.chunk_size is not None else min(1024, self.n_total)
+
+    @property
+    def n_chunks(self) -> int:
+        return -(-self.n_total // self.resolved_chunk_size)
+
+    def controller_class(self):
+        return user_sections.controller_factory(self)
+
+    def build_system(self):
+        return make_system(name=self.system.name, module=self.system.module, **_to_arrays(self.system.overrides))
+
+    def trajectory_spec(self) -> tuple[str, dict]:
+        if self.trajectory.name is not None:
+            return self.trajectory.name, self.trajectory.overrides
+        name, kwargs = DEFAULT_TRAJECTORY[self.system.name]
+        return name, {**kwargs, **self.trajectory.overrides}
+
+    def trajectory_factory(self):
+        return user_sections.trajectory_factory(self, self.trajectory_spec()[0])
+
+    def trajectory_params(self) -> tuple[dict, dict[str, Sampled]]:
+        """The trajectory's ``(fixed parameters, parameters sampled per run)``."""
+        return user_sections.split_trajectory_params(self.trajectory_spec()[1])
+
+    def build_trajectory(self):
+        """The nominal trajectory (a sampled parameter at ``user_sections.representative``)."""
+        fixed, sampled = self.trajectory_params()
+        params = {**fixed, **{k: user_sections.representative(s) for k, s in sampled.items()}}
+        return self.trajectory_factory()(**_to_arrays(params))
+
+    def build_stack(self):
+        refresh = None if self.stack.refresh is None else Refresh(period=self.stack.refresh.period)
+        return Stack(times=self.stack.time_values(), refresh=refresh)
+
+    def fixed_gains(self) -> dict[str, np.ndarray]:
+        return {k: v.params[0] for k, v in self.controller.gains.items() if v.kind == "fixed"}
+
+    def to_dict(self) -> dict:
+        """The resolved config: plain YAML-able data with defaults filled in (gains included)."""
+        d = self.model_dump(mode="python")
+        d = plain_data(d)
+        if isinstance(self.stack.times, LinspaceTimes):
+            d["stack"]["times"] = {"linspace": list(self.stack.times.linspace)}
+        else:
+            d["stack"]["times"] = [float(t) for t in self.stack.times]
+        name, kwargs = self.trajectory_spec()
+        d["trajectory"] = {"name": name, **plain_data(kwargs)}
+        if self.trajectory.module is not None:
+            d["trajectory"]["module"] = self.trajectory.module
+        if d["controller"].get("module") is None:
+            d["controller"].pop("module", None)
+        d["system"] = {k: v for k, v in d["system"].items() if v is not None}
+        d["chunk_size"] = self.resolved_chunk_size
+        if d.get("n_samples_request") is None:
+            d.pop("n_samples_request", None)
+        if d.get("perturbation", 0) is None:
+            d.pop("perturbation")  # no section: the exact loop, and the fingerprint of a config without it
+        try:
+            d["controller"]["gains"] = {**_default_gains(self.controller_class()), **d["controller"]["gains"]}
+        except Exception:  # a controller without introspectable defaults: keep what was given
+            pass
+        return d
+
+    def to_yaml(self) -> str:
+        return yaml.safe_dump(self.to_dict(), sort_keys=False, default_flow_style=None, width=100)
+
+    def fingerprint(self) -> str:
+        """Hash of everything that determines the results (the resolved config)."""
+        d = self.to_dict()
+        d.pop("description", None)
+        d.pop("n_samples_request", None)  # the count it resolved to is n_samples
+        d["output"].pop("plots", None)
+        if not d["solver"].get("lockstep"):  # the default: configs from before the option keep their hash
+            d["solver"].pop("lockstep", None)
+        return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
+
+    def user_files(self) -> dict[str, dict]:
+        """The content of every user file the config names (any section's ``module:`` key, e.g.
+        ``system.module``): dotted key -> ``{path, sha256}`` (sha256 None: the file is missing).
+        A resume refuses a folder whose files' content changed (``store.prepare_folder``)."""
+        return user_file_digests(self.model_dump(mode="python"))
+
+
+def user_file_digests(tree, prefix: str = "") -> dict[str, dict]:
+    out = {}
+    if isinstance(tree, dict):
+        for key, value in tree.items():
+            path = f"{prefix}{key}"
+            if key == "module" and isinstance(value, str):
+                f = pathlib.Path(value)
+                digest = hashlib.sha256(f.read_bytes()).hexdigest() if f.is_file() else None
+                out[path] = dict(path=str(f), sha256=digest)
+            elif isinstance(value, dict):
+                out.update(user_file_digests(value, path + "."))
+    return out
+
+
+def _to_arrays(kwargs: dict) -> dict:
+    return {k: (np.asarray(v, float) if isinstance(v, (list, tuple)) else v) for k, v in kwargs.items()}
+
+
+def _default_gains(cls) -> dict:
+    out = {}
+    for f in gain_fields(cls):
+        if f.default is not dataclasses.MISSING and np.asarray(f.default).dtype.kind in "biuf":  # numbers only
+            out[f.name] = plain_data(np.asarray(f.default).tolist())
+    return out
+
+
+def gain_fields(cls) -> list[dataclasses.Field]:
+    """The controller's gain fields: its dataclass fields but ``model`` (a baseline's structure)."""
+    return [f for f in dataclasses.fields(cls) if f.name != "model"]

@@ -1,0 +1,4 @@
+"""The report over results folders: recorded facts in, verdicts, text and figures out. It reads
+what the runs recorded and never simulates."""
+
+from ._report import report as report

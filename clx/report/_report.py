@@ -1,0 +1,67 @@
+"""``clx report DIR [DIR...]``: per claim of the paper, what it states, the criterion (fixed in
+``clx.report._verdicts`` before any run), the measured evidence and a ``Verdict:`` line.
+
+Each DIR is a results folder (it holds ``summary.parquet``) or a folder whose sub-folders are.
+The report reads the results store only (``clx.report._inputs``: the summary, the time series,
+the manifest's run facts, the recorded config text); its numbers come from
+``clx.report._analysis``, its words from ``clx.report._text``, its sections from
+``clx.report._sections`` / ``clx.report._stack_sections`` and its figures from ``clx.report._plots``. It is written
+to ``DIR/report.md`` of the first DIR (or ``--out``), its figures to ``figures/`` beside it.
+"""
+
+from __future__ import annotations
+
+import pathlib
+
+import click
+
+from . import _sections as S
+from ._inputs import MissingFactsError, load_folders
+from ._robustness import robustness, what_holds
+from ._stack_sections import stack
+from ._text import Writer
+
+THEOREMS = ("thm1", "thm2", "thm3")
+
+
+def write_report(rep: Writer) -> pathlib.Path:
+    S.header(rep)
+    for key in THEOREMS:
+        S.theorem(rep, key)
+    stack(rep)
+    S.semiglobal(rep)
+    S.baselines(rep)
+    S.bound_check(rep)
+    robustness(rep)
+    what_holds(rep)
+    S.summary(rep)
+    rep.out.write_text("\n".join(rep.lines) + "\n")
+    return rep.out
+
+
+def report(dirs, out=None) -> pathlib.Path:
+    """Write the verdict report over the results folders in ``dirs``; return its path. Raises
+    ``FileNotFoundError`` when there is no results folder, ``MissingFactsError`` for a folder
+    written before the run recorded its facts."""
+    dirs = [pathlib.Path(d) for d in dirs]
+    if not dirs:
+        raise ValueError("give at least one results folder")
+    folders = load_folders(dirs)
+    out = pathlib.Path(out) if out is not None else dirs[0] / "report.md"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    return write_report(Writer(folders, out))
+
+
+@click.command("report")
+@click.argument("dirs", nargs=-1, required=True, type=click.Path(exists=True, file_okay=False))
+@click.option("--out", type=click.Path(dir_okay=False), default=None,
+              help="report file (default DIR/report.md of the first DIR); figures go to figures/ beside it")
+def report_command(dirs, out):
+    """Verdicts on the paper's claims from results folders DIRS (each a results folder or a parent of some)."""
+    try:
+        path = report(dirs, out)
+    except (FileNotFoundError, MissingFactsError) as err:
+        raise click.ClickException(str(err)) from err
+    text = path.read_text()
+    n = sum(1 for line in text.splitlines() if line.startswith("Verdict: "))
+    click.echo(f"wrote {path} ({n} verdicts)")

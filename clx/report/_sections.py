@@ -1,0 +1,271 @@
+"""The report's sections on the theorems, the semi-global regions, the baselines and the bound
+check (the stack sections are ``clx.report._stack_sections``): numbers from ``clx.report._analysis``,
+verdicts from ``clx.report._verdicts``, figures from ``clx.report._plots``, written as Markdown."""
+
+from __future__ import annotations
+
+import datetime
+
+import numpy as np
+import pandas as pd
+
+from . import _plots as P
+from . import _verdicts as V
+from . import _verdicts_region as VR
+from ._analysis import (
+    MIN_BIN,
+    batch_stats,
+    ok_rows,
+    percentile,
+    radius_edges,
+    rate_quantiles,
+    same_batch,
+    semiglobal_runs,
+    semiglobal_table,
+    theorem_batch,
+)
+from ._text import (
+    CLAIMS,
+    SEMIGLOBAL_PAPER,
+    Writer,
+    conditions_text,
+    fmt,
+    max_steps_advice,
+    md_table,
+    pct_ci,
+    pct_interval,
+    quantile_cell,
+)
+from ..stats._confidence import binomial_ci
+
+
+def header(rep: Writer):
+    rep.w("# clx: verdicts on the paper's claims", "")
+    rep.w(f"Generated {datetime.datetime.now().astimezone().isoformat(timespec='seconds')} by `clx report` "
+          f"from {len(rep.folders)} results folders. Every criterion below is fixed in `clx/_verdicts*.py` and "
+          "was written before any of these runs; the thresholds are "
+          f"`HOLD_FRACTION = {V.HOLD_FRACTION}`, `FAIL_FRACTION = {V.FAIL_FRACTION}`, `ZERO_TOL = {V.ZERO_TOL}`, "
+          f"`FLOOR_TOL = {V.FLOOR_TOL}`, `STALL_RATIO = {V.STALL_RATIO}`, "
+          f"`ASYMPTOTIC_REDUCTION = {V.ASYMPTOTIC_REDUCTION}`. Every fraction is shown as `x % [lo, hi]`, its "
+          f"exact two-sided {V.CONFIDENCE_TEXT} Clopper-Pearson interval (`clx.stats.binomial_ci`), and every "
+          "verdict rests on those bounds: a verdict is only as strong as the number of runs allows.", "")
+    rows = []
+    for f in rep.folders:
+        m = f.manifest
+        dev = (m.get("device") or {}).get("jax_backend", "-")
+        rt = m.get("all_chunks", {}).get("wall_s")
+        rows.append([f"`{rep.rel(f.path)}`", f.experiment, f.label, f.controller, len(f.df), f.config.get("seed"),
+                     fmt(f.t1), (f.config.get("solver") or {}).get("method", "-"), dev, fmt(rt, ".0f"),
+                     (m.get("git_commit") or "-")[:8]])
+    rep.w("## Results folders", "", md_table(["folder", "experiment", "label", "controller", "runs", "seed", "t1 (s)",
+                                              "solver", "backend", "run s", "commit"], rows), "")
+    stalled_runs(rep)
+    user_laws(rep)
+    rep.summary_at = len(rep.lines)
+
+
+def stalled_runs(rep: Writer):
+    """One line per folder whose runs stopped at the step limit: how many, on which solver, and
+    what to try (``max_steps_advice``)."""
+    lines = []
+    for f in rep.folders:
+        stalled = f.manifest.get("counts_by_status", {}).get("max_steps", 0)
+        if stalled:
+            solver = f.config.get("solver") or {}
+            method = solver.get("method", "auto")
+            lines.append(f"- `{f.label}`: {stalled} of {len(f.df)} runs stopped at `max_steps` "
+                         f"({solver.get('max_steps', '-')}) on solver `{method}`: {max_steps_advice(method)}.")
+    if lines:
+        rep.w("Runs that stopped at the step limit (their rows are kept, with status `max_steps`):", "", *lines, "")
+
+
+def user_laws(rep: Writer):
+    """One line per folder of a user's law: which claim it is judged against (its own ``theorem``)."""
+    lines = []
+    for f in rep.folders:
+        if not f.controller.startswith("user law: "):
+            continue
+        claim = f.theorem
+        how = (f"judged against its own `theorem = {claim!r}`" if claim is not None else
+               "declares no theorem (`theorem = None`): reported with the baselines, without a theorem verdict")
+        lines.append(f"- `{f.label}` ({f.controller}): {how}.")
+    if lines:
+        rep.w("User laws (written against `clx.controllers.AbstractController`, loaded from the user's code):", "",
+              *lines, "")
+
+
+def _rates_figure(rep: Writer, folders, name: str, title: str) -> str:
+    return P.batch_rates([(f.label, ok_rows(f.df)) for f in folders], rep.figdir / name, title)
+
+
+def _envelopes_figure(rep: Writer, folders, name: str, title: str) -> str | None:
+    return P.batch_envelopes([(f.label, f.ts) for f in folders], rep.figdir / name, title)
+
+
+def theorem(rep: Writer, key: str):
+    spec = CLAIMS[key]
+    rep.w(f"## {spec['title']}", "", f"**Paper.** {spec['paper']}", "")
+    crit = V.EXPONENTIAL_CRITERION if spec["kind"] == "exponential" else V.ASYMPTOTIC_CRITERION
+    rep.w(f"**Criterion.** {crit}", "", f"{V.COMBINE_RULE}", "")
+    folders = rep.by("rates", key)
+    if not folders:
+        rep.w("**Evidence.** No results folder for this claim.", "")
+        rep.verdict(spec["title"], V.Verdict(key, V.INCONCLUSIVE, "no results folder for this claim", crit))
+        return
+    batches = [theorem_batch(f, spec["kind"]) for f in folders]
+    cond_lines = [f"- `{b.folder.label}`: gains {'satisfy' if b.conditions.satisfied else 'do not satisfy'} the "
+                  f"conditions: {conditions_text(b.conditions)}." for b in batches]
+    rows = []
+    for b in batches:
+        s, v = b.stats, b.verdict
+        rows.append([b.folder.label, s["n"], pct_ci(s, "ok"), pct_ci(s, "diverged"), pct_ci(s, "max_steps"), fmt(s["rate_e"]),
+                     fmt(s["rate_theta"]), fmt(s["rate_y"]), fmt(s["c50"]), pct_ci(s, "certified"), fmt(s["kappa"]),
+                     fmt(s["theta_rel"]), fmt(s["theta_rel_p95"]), fmt(s["floor_pred"]), pct_ci(s, "converged"),
+                     pct_ci(s, "floor"), pct_ci(v.numbers, "meets"), v.verdict])
+    rep.w("**Evidence.** Gain conditions:", "", *cond_lines, "")
+    rep.w(md_table(["batch", "runs", "ok", "diverged", "max_steps", "median rate_e", "median rate_theta",
+                    "median rate_y", "median certified c", "certified (c>0)", "median kappa",
+                    "median theta_tilde(t1)/theta", "95 %", "predicted floor/theta (median)", "converged",
+                    "on a floor", "meet all", "batch verdict"], rows), "")
+    rate_quantile_table(rep, [b.folder for b in batches])
+    rep.w("`predicted floor` is `|theta - A^-1 b|` from the recorded stack (`A = sum Y_i^T Y_i`, "
+          "`b = sum Y_i^T U_i`): the estimate the CL term alone drives to once the gradient term has died out.", "")
+    rep.fig(_rates_figure(rep, folders, f"rates_{key}.png", spec["title"]), f"rate distributions, {key}")
+    rep.fig(_envelopes_figure(rep, folders, f"envelopes_{key}.png", spec["title"]), f"envelopes, {key}")
+    for b in batches:
+        rep.w(f"- batch `{b.verdict.claim}`: {b.verdict.verdict}: {b.verdict.reason}")
+    rep.w("")
+    rep.verdict(spec["title"], V.combine(key, [b.verdict for b in batches]))
+
+
+def rate_quantile_table(rep: Writer, folders):
+    """5 %, median and 95 % of each rate over the ok runs, with order-statistic intervals."""
+    rows = []
+    for f in folders:
+        for col, q in rate_quantiles(f.df).items():
+            rows.append([f.label, col, int(q["n"].iloc[0])] + [quantile_cell(r) for _, r in q.iterrows()])
+    rep.w(f"Rate quantiles over the ok runs, each with its distribution-free {V.CONFIDENCE_TEXT} order-statistic "
+          "interval `[x_(l), x_(u)]` (`clx.stats.quantile_intervals`; none below 6 runs for the median, 72 for "
+          "the 5 % and 95 % quantiles):", "",
+          md_table(["batch", "rate (1/s)", "ok runs", "5 %", "median", "95 %"], rows), "")
+
+
+def _radius_rows(piv, cell) -> list[list]:
+    return [[f"<= {r:g}"] + [cell(piv.loc[r, g]) for g in piv.columns] for r in piv.index]
+
+
+def _roa_figure(rep: Writer, f, gcol, law) -> str:
+    """The region of attraction per gain: semi-global success on (``|e(0)|``, ``|theta_tilde(0)|``)."""
+    runs = semiglobal_runs(f)
+    panels = [(f"{gcol} = {fmt(g)}" if gcol else f.label,
+               VR.roa_cells(r["e0"].to_numpy(float), r["theta_tilde0"].to_numpy(float), r["success"].to_numpy(bool)))
+              for g, r in list(runs.groupby("gain"))[:P.ROA_MAX_PANELS]]
+    return P.roa_map(panels, rep.figdir / f"roa_{law}_{f.path.name}.png", f"{f.label}: semi-global success per cell")
+
+
+def semiglobal(rep: Writer):
+    folders = rep.by("semiglobal")
+    laws = sorted({f.claim or f.controller for f in folders}) or ["thm1", "thm2", "thm3"]
+    rep.w("## Semi-global regions: success against initial-error radius and gains", "",
+          f"**Paper.** {SEMIGLOBAL_PAPER}", "", f"**Criterion.** {VR.SEMIGLOBAL_CRITERION}", "")
+    for law in laws:
+        title = f"Semi-global region, {law} law"
+        fs = [f for f in folders if (f.claim or f.controller) == law]
+        rep.w(f"### {title}", "")
+        if not fs:
+            rep.w("No results folder.", "")
+            rep.verdict(title, V.Verdict(f"semiglobal-{law}", V.INCONCLUSIVE, "no results folder", VR.SEMIGLOBAL_CRITERION))
+            continue
+        tables = [(f, *semiglobal_table(f)) for f in fs]
+        for f, gcol, t in tables:
+            if t.empty:
+                rep.w(f"`{f.label}`: fewer than {MIN_BIN} runs in every (radius bin, gain) cell: nothing to read.", "")
+                continue
+            piv = t.pivot(index="radius", columns="gain", values="success")
+            cells = VR.semiglobal_cells(t)
+            cells["cell"] = [pct_interval(r.success, r.ci_lo, r.ci_hi) for r in cells.itertuples()]
+            piv_ci = cells.pivot(index="radius", columns="gain", values="cell")
+            heads = ["|e(0)|"] + [fmt(g) for g in piv.columns]
+            rep.w(f"Success fraction with its {V.CONFIDENCE_TEXT} interval, `{f.label}` ({f.controller}; rows: `|e(0)|` "
+                  f"bin in rad, columns: `{gcol}`):", "", md_table(heads, _radius_rows(piv_ci, str)), "")
+            piv_r = t.pivot(index="radius", columns="gain", values="rate_e")
+            rep.w("Median fitted rate of `|e|` (1/s):", "", md_table(heads, _radius_rows(piv_r, fmt)), "")
+            piv_e = t.pivot(index="radius", columns="gain", values="e_final")
+            rep.w("Median `|e(t1)|` (rad); success needs `|e(t1)| <= max(1e-2 |e(0)|, 1e-4)`, so a residual "
+                  "tracking error (e.g. left by a parameter-error floor) fails small-`|e(0)|` bins first:", "",
+                  md_table(heads, _radius_rows(piv_e, fmt)), "")
+            piv_d = t.pivot(index="radius", columns="gain", values="diverged")
+            lo, hi = binomial_ci(t["n_diverged"].to_numpy(int), t["n"].to_numpy(int), V.CONFIDENCE)
+            div_cells = t.assign(cell=[pct_interval(f, a, b) for f, a, b in zip(t["diverged"], lo, hi)])
+            rep.w(f"Diverged fraction with its {V.CONFIDENCE_TEXT} interval:", "",
+                  md_table(heads, _radius_rows(div_cells.pivot(index="radius", columns="gain", values="cell"), str)),
+                  "")
+            stops = []
+            for g in piv.columns:
+                bad = [f"<= {fmt(r)}" for r in piv.index if not piv.loc[r, g] >= V.HOLD_FRACTION]
+                div = [f"<= {fmt(r)}" for r in piv_d.index if piv_d.loc[r, g] > 0]
+                stops.append(f"`{gcol}` = {fmt(g)}: " + (f"below 95 % success in bins {', '.join(bad)}" if bad
+                                                          else "at least 95 % success in every bin")
+                             + (f", divergence in bins {', '.join(div)}" if div else ", no divergence"))
+            rep.w("Where it stops working: " + "; ".join(stops) + ".", "")
+            name = P.semiglobal_map(piv.to_numpy(float), [fmt(g) for g in piv.columns],
+                                    [f"<= {r:g}" for r in piv.index], gcol,
+                                    rep.figdir / f"semiglobal_{law}_{f.path.name}.png", f"{f.label}")
+            rep.fig(name, f"success map {law}")
+            rep.fig(_roa_figure(rep, f, gcol, law), f"region of attraction {law}")
+        table = pd.concat([t for _, _, t in tables], ignore_index=True)
+        runs = pd.concat([semiglobal_runs(f) for f in fs], ignore_index=True)
+        v = VR.semiglobal_verdict(table, claim=f"semiglobal-{law}", runs=runs, edges=radius_edges(runs["e0"]))
+        e0max = max(float(np.nanmax(f.df["e0"])) for f in fs)
+        v.reason += f"; tested |e(0)| <= {e0max:.2f} rad, {sum(len(f.df) for f in fs)} runs"
+        rep.verdict(title, v)
+
+
+def baselines(rep: Writer):
+    rep.w("## Baselines on the same batch (SPEC section 6)", "")
+    ref = [f for f in rep.by("rates", "thm1") if not f.meta.get("in_hypotheses")]
+    base = rep.by("baseline")
+    group = ref[:1] + base
+    if not base:
+        rep.w("No baseline results folder.", "")
+        return
+    rows = []
+    for f in group:
+        s = batch_stats(f.df)
+        stack = "refreshed" if f.refreshed else ("none (k_theta = 0)" if f.controller == "no_cl" else "fixed")
+        rows.append([f.label, f.controller, stack, s["n"], pct_ci(s, "ok"), pct_ci(s, "diverged"), fmt(s["e_final"]),
+                     fmt(s["rate_e"]), fmt(s["rate_theta"]), fmt(s["theta_rel"]), fmt(s["theta_rel_p95"]),
+                     pct_ci(s, "converged"), pct_ci(s, "floor"), pct_ci(s, "certified"), fmt(s["c50"])])
+    rep.w(f"Same random batch of initial conditions and plants in every row: **{same_batch(group)}**.", "",
+          md_table(["batch", "controller", "stack", "runs", "ok", "diverged", "median |e(t1)|", "median rate_e",
+                    "median rate_theta", "median theta_tilde(t1)/theta", "95 %", "converged", "on a floor",
+                    "certified (c>0)", "median c"], rows), "",
+          "`certified` uses each law's own reference kappa (baselines have no theorem; their kappa is the "
+          "constant of the same quadratic Lyapunov bound with their gains).", "")
+    title = "baselines and Theorem 1 on the same batch"
+    rep.fig(_envelopes_figure(rep, group, "envelopes_baselines.png", title), "baselines")
+    rep.fig(_rates_figure(rep, group, "rates_baselines.png", title), "baseline rates")
+
+
+def bound_check(rep: Writer):
+    rep.w("## Theorem-bound check: `|y(t)| <= kappa |y(0)| exp(-c t)`", "",
+          "For every run, `certified_rate` is the largest `c` for which the bound holds at every saved time with "
+          "the theorem's own constant `kappa = sqrt(lambda2/lambda1)` (Theorem 3 claims no such bound; its kappa "
+          "is the Theorem-2 form with `P(0)`, a reference value only). A run with `c <= 0` overshoots `kappa`.", "")
+    rows = []
+    for f in rep.folders:
+        if f.experiment not in ("rates", "baseline"):
+            continue
+        ok = ok_rows(f.df)
+        s = batch_stats(f.df)
+        q = rate_quantiles(f.df, ("certified_rate",))["certified_rate"]
+        rows.append([f.label, f.controller, s["n"], fmt(s["kappa"]), pct_ci(s, "certified")]
+                    + [quantile_cell(r) for _, r in q.iterrows()] + [fmt(percentile(ok["rate_y"], 50))])
+    rep.w(md_table(["batch", "controller", "runs", "median kappa", "bound holds (c > 0)", "c: 5 %", "median",
+                    "95 %", "median fitted rate of |y|"], rows), "")
+
+
+def summary(rep: Writer):
+    rows = [[t, v.verdict, v.reason] for t, v in rep.verdicts]
+    block = ["## Summary of verdicts", "", md_table(["claim", "verdict", "reason"], rows), ""]
+    rep.lines[rep.summary_at:rep.summary_at] = block

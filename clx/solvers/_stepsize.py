@@ -1,0 +1,60 @@
+"""Step-size control of the closed-loop solve: diffrax's PID controller (by composition) with a
+divergence guard on every accepted state."""
+
+import diffrax
+import jax.numpy as jnp
+import jax.tree_util as jtu
+
+from .._types import Array, Bool, Scalar
+
+
+def _sum_squares(tree) -> Scalar:
+    return sum(jnp.sum(x * x) for x in jtu.tree_leaves(tree))
+
+
+def diverged(s, bound) -> Bool[Array, ""]:
+    """``|s| >= bound`` or non-finite (an overflowing square reads as diverged too)."""
+    return ~(_sum_squares(s) < bound * bound)
+
+
+def rms_norm(tree) -> Scalar:
+    """Plain RMS norm for the error control (``optx.rms_norm`` guards overflow and the gradient at
+    zero, which this use needs neither of: the scaled error is O(1) and not differentiated)."""
+    size = sum(x.size for x in jtu.tree_leaves(tree))
+    return jnp.sqrt(_sum_squares(tree) / size)
+
+
+class GuardedController(diffrax.AbstractAdaptiveStepSizeController):
+    """PID step-size control (``pid``, by composition) that also ends the solve once an accepted
+    state's norm reaches ``bound`` (result ``event_occurred``, read as ``Status.DIVERGED``). Same
+    semantics as a boolean ``diffrax.Event`` on the accepted state, without the event's per-step
+    machinery (its condition call and the dense-output carry)."""
+
+    pid: diffrax.PIDController
+    bound: float = 1e6
+
+    @property
+    def rtol(self):
+        return self.pid.rtol
+
+    @property
+    def atol(self):
+        return self.pid.atol
+
+    @property
+    def norm(self):
+        return self.pid.norm
+
+    def wrap(self, direction):
+        return GuardedController(pid=self.pid.wrap(direction), bound=self.bound)
+
+    def init(self, terms, t0, t1, y0, dt0, args, func, error_order):
+        return self.pid.init(terms, t0, t1, y0, dt0, args, func, error_order)
+
+    def adapt_step_size(self, t0, t1, y0, y1_candidate, args, y_error, error_order, controller_state):
+        keep, next_t0, next_t1, made_jump, state, result = self.pid.adapt_step_size(
+            t0, t1, y0, y1_candidate, args, y_error, error_order, controller_state
+        )
+        blew_up = keep & diverged(y1_candidate, self.bound)
+        result = diffrax.RESULTS.where(blew_up, diffrax.RESULTS.event_occurred, result)
+        return keep, next_t0, next_t1, made_jump, state, result

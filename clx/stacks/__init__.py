@@ -1,0 +1,14 @@
+"""The concurrent-learning history stack: recording instants, the filtered desired regressor at
+them, the recorded memory and the CL term a law reads."""
+
+from ._stack import (
+    CLTerm as CLTerm,
+    Refresh as Refresh,
+    Stack as Stack,
+    StackMemory as StackMemory,
+    filtered_desired_regressor as filtered_desired_regressor,
+    information_matrix as information_matrix,
+    lambda_min as lambda_min,
+    stack_lambda_min as stack_lambda_min,
+    stack_regressors as stack_regressors,
+)

@@ -1,9 +1,0 @@
-"""Desired trajectories."""
-
-from ._trajectory import (
-    AbstractTrajectory as AbstractTrajectory,
-    MultiSine as MultiSine,
-    SinusoidRamp as SinusoidRamp,
-    time_derivatives as time_derivatives,
-)
-from ._user import check_user_trajectory as check_user_trajectory
