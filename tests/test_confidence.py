@@ -53,7 +53,7 @@ def test_exponential_holds_only_when_the_lower_bound_clears_095():
 
 def test_exponential_floor_rule_on_the_lower_bound():
     v = V.exponential_verdict(table(n=24, floor_frac=1.0), stalled=True)
-    assert v.verdict == V.FAILS and v.reason.startswith("24/24 runs on a parameter-error floor, 95 % CI [")
+    assert v.verdict == V.FAILS and v.reason.startswith(V.REFUTED + ": 24/24 runs on a parameter-error floor, 95 % CI [")
     assert_states_interval(v.reason, 24, 24)
     # 2/24 on a floor (8 % >= 5 %, which failed under the bare-fraction rule): lower bound 0.010 < 0.05
     v = V.exponential_verdict(table(n=24, floor_frac=2 / 24), stalled=True)
@@ -70,15 +70,46 @@ def test_divergence_rule_on_the_lower_bound(in_hypotheses):
     assert exact_ci(6, 100)[0] < 0.05 and v.verdict == V.INCONCLUSIVE
 
 
-def test_bound_violation_rule_on_the_lower_bound():
-    df = table(n=100)
-    df.loc[:19, "certified_rate"] = -0.1
-    v = V.exponential_verdict(df, False)
-    assert v.verdict == V.FAILS and "violate the bound" in v.reason
+def test_envelope_violation_rule_on_the_lower_bound():
+    v = V.exponential_verdict(table(n=100, violated_frac=0.2), False)
+    assert v.verdict == V.FAILS and v.reason.startswith(V.REFUTED) and "violate the theorem's envelope" in v.reason
     assert_states_interval(v.reason, 20, 100)
-    df = table(n=100)
-    df.loc[:5, "certified_rate"] = -0.1  # 6/100: lower bound 0.022 < 0.05, and 94 % meet: not holds either
-    assert V.exponential_verdict(df, False).verdict == V.INCONCLUSIVE
+    # 6/100: lower bound 0.022 < 0.05, and 94 % meet: not holds either
+    assert V.exponential_verdict(table(n=100, violated_frac=0.06), False).verdict == V.INCONCLUSIVE
+    # the same violations outside the verified hypotheses are worded as such
+    v = V.exponential_verdict(table(n=100, violated_frac=0.2), False, in_hypotheses=False)
+    assert v.verdict == V.FAILS and v.reason.startswith(V.FAILS_OUTSIDE)
+
+
+def test_a_positive_certified_rate_no_longer_decides_anything():
+    """The old rule read ``certified_rate > 0``; now a batch whose every run has one, but which never tested
+    the envelope (its horizon ends before the reveal time and it decays slower than the theorem's rate),
+    cannot hold, and the verdict names the t1 that would decide."""
+    df = table(n=100, reveal=70.0, t1=20.0, rate=0.5, rate_theorem=0.8)
+    assert (df["certified_rate"] > 0).all()
+    v = V.exponential_verdict(df, False)
+    assert v.verdict == V.INCONCLUSIVE and "t1 = 70 s would decide" in v.reason
+    assert V.exponential_verdict(table(n=100, reveal=15.0, t1=20.0, rate=0.5, rate_theorem=0.8), False).verdict == V.HOLDS
+    assert V.exponential_verdict(table(n=100, reveal=70.0, t1=20.0, rate=0.9, rate_theorem=0.8), False).verdict == V.HOLDS
+    # no rate from the theorem (gamma <= 0): inconclusive, and said so
+    v = V.exponential_verdict(table(n=100, rate_theorem=np.nan), False)
+    assert v.verdict == V.INCONCLUSIVE and "gives no rate" in v.reason
+
+
+def test_only_verified_hypotheses_can_hold():
+    assert V.exponential_verdict(table(n=100), False, in_hypotheses=True).verdict == V.HOLDS
+    for inh, why in ((None, "not verified"), (False, "not inside the verified hypotheses")):
+        v = V.exponential_verdict(table(n=100), False, in_hypotheses=inh)
+        assert v.verdict == V.INCONCLUSIVE and why in v.reason
+
+
+def test_a_floor_the_analysis_predicts_is_worded_as_an_analytic_failure():
+    df = table(n=100, floor_frac=1.0)
+    df["stack_floor"] = df["theta_tilde_final"] * 1.02  # measured / predicted floor 0.98
+    v = V.exponential_verdict(df, True, in_hypotheses=False)
+    assert v.verdict == V.FAILS and v.reason.startswith(V.FAILS_ANALYTICALLY)
+    df["stack_floor"] = df["theta_tilde_final"] * 10.0  # not the predicted floor
+    assert V.exponential_verdict(df, True, in_hypotheses=False).reason.startswith(V.FAILS_OUTSIDE)
 
 
 def test_asymptotic_rules_on_bounds():
@@ -302,3 +333,17 @@ def test_report_semiglobal_section_on_a_synthetic_folder(tmp_path):
     assert (tmp_path / "figures" / "roa_thm1_sg.png").exists()
     title, v = rep.verdicts[0]
     assert v.numbers["certified_radius"] == {1.0: 0.0, 2.0: 0.875} and v.verdict == V.HOLDS
+
+
+@pytest.mark.parametrize("threshold", [0.5, 0.9, 0.95, 0.99])
+def test_the_smallest_batch_that_can_clear_is_computed_from_the_interval(threshold):
+    """Two-sided 95 %: ``n/n`` has lower bound ``0.025^(1/n)`` (scipy's exact interval, independent of
+    clx), so the smallest clearing ``n`` is ``ceil(ln 0.025 / ln threshold)``: 72 for 0.95 (the one-sided
+    rule's 59 does not clear)."""
+    from clx.stats import smallest_clearing_batch
+
+    n = smallest_clearing_batch(threshold, 0.95)
+    assert exact_ci(n, n)[0] >= threshold > exact_ci(n - 1, n - 1)[0]
+    assert n == math.ceil(math.log(0.025) / math.log(threshold))
+    if threshold == 0.95:
+        assert n == 72 and exact_ci(59, 59)[0] < 0.95

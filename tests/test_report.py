@@ -20,7 +20,10 @@ from clx.report._inputs import MissingFactsError, load_folder
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 
-def table(n=200, *, theta_rel=1e-5, rate=0.5, certified=0.3, status="ok", seed=0, floor_frac=0.0, diverged_frac=0.0):
+def table(n=200, *, theta_rel=1e-5, rate=0.5, certified=0.3, status="ok", seed=0, floor_frac=0.0, diverged_frac=0.0,
+          rate_theorem=0.2, reveal=10.0, t1=30.0, violated_frac=0.0):
+    """A synthetic per-run table with the columns the verdicts read: every run converged, inside a
+    tested envelope (rate ``rate_theorem``, revealed at ``reveal`` < ``t1``) unless told otherwise."""
     rng = np.random.default_rng(seed)
     theta_norm = 4.0 + rng.uniform(-0.2, 0.2, n)
     df = pd.DataFrame(dict(
@@ -28,10 +31,14 @@ def table(n=200, *, theta_rel=1e-5, rate=0.5, certified=0.3, status="ok", seed=0
         e_final=np.full(n, 1e-6), e0=rng.uniform(0.1, 0.7, n),
         theta_tilde_final=theta_rel * theta_norm, theta_norm=theta_norm, theta_tilde0=theta_norm,
         rate_e=np.full(n, rate), rate_theta=np.full(n, rate), rate_y=np.full(n, rate),
-        certified_rate=np.full(n, certified),
+        decay_rate_e=np.full(n, rate), decay_rate_theta=np.full(n, rate), decay_rate_y=np.full(n, rate),
+        certified_rate=np.full(n, certified), rate_theorem=np.full(n, rate_theorem),
+        envelope_violated_at=np.full(n, np.nan), envelope_reveal_time=np.full(n, reveal), t_end=np.full(n, t1),
     ))
     k = int(round(floor_frac * n))
     df.loc[: k - 1, "theta_tilde_final"] = 0.05 * df.loc[: k - 1, "theta_norm"]
+    v = int(round(violated_frac * n))
+    df.loc[: v - 1, "envelope_violated_at"] = 1.0
     d = int(round(diverged_frac * n))
     if d:
         df.loc[n - d:, "status"] = "diverged"
@@ -72,8 +79,9 @@ def test_stall_tests():
     np.testing.assert_array_equal(V.stalled_per_run([1.0, 1.0, np.nan], [0.9, 0.1, 1.0]), [1.0, 0.0, np.nan])
 
 
-def test_exponential_fails_when_bound_violated():
-    assert V.exponential_verdict(table(certified=-0.1), stalled=False).verdict == V.FAILS
+def test_exponential_fails_when_the_envelope_is_violated_and_ignores_the_certified_rate():
+    assert V.exponential_verdict(table(violated_frac=1.0), stalled=False).verdict == V.FAILS
+    assert V.exponential_verdict(table(certified=-0.1), stalled=False).verdict == V.HOLDS
 
 
 def test_divergence_counts_only_inside_the_hypotheses():

@@ -114,7 +114,8 @@ def star_table(n, *, meets_frac=1.0, seed=0):
         certified_rate_star=np.full(n, 0.2),
         rate_reach_star=np.full(n, 9.0),
         theta_star_floor=np.full(n, 0.1),
-        ultimate_bound=np.where(miss, 0.05, 0.4),
+        ultimate_bound=np.full(n, 0.4),
+        apriori_bound_appendix=np.where(miss, 0.05, 0.4),
     ))
 
 
@@ -126,17 +127,22 @@ def test_theta_star_convergence_rule():
     assert fails.verdict == V.FAILS
     small = VC.theta_star_convergence_verdict(*VC.count(VC.theta_star_convergence_mask(star_table(8))))
     assert small.verdict == V.INCONCLUSIVE  # 8 of 8: the 95 % lower bound is only 0.63
-    bound_broken = star_table(200)
-    bound_broken["certified_rate_star"] = -0.1
-    assert VC.theta_star_convergence_verdict(*VC.count(VC.theta_star_convergence_mask(bound_broken))).verdict == V.FAILS
+    # posed as ultimate boundedness: the horizon-limited certified rate about theta* decides nothing
+    no_rate = star_table(200)
+    no_rate["certified_rate_star"] = -0.1
+    assert VC.theta_star_convergence_verdict(*VC.count(VC.theta_star_convergence_mask(no_rate))).verdict == V.HOLDS
 
 
 def test_ultimate_bound_rule():
     assert VC.ultimate_bound_verdict(*VC.count(VC.ultimate_bound_mask(star_table(200)))).verdict == V.HOLDS
     assert VC.ultimate_bound_verdict(*VC.count(VC.ultimate_bound_mask(star_table(200, meets_frac=0.8)))).verdict == V.FAILS
     singular = star_table(200)
-    singular["ultimate_bound"] = np.nan  # A singular: the bound is not established
+    singular["apriori_bound_appendix"] = np.nan  # A singular: the bound is not established
     assert VC.ultimate_bound_verdict(*VC.count(VC.ultimate_bound_mask(singular))).verdict == V.FAILS
+    # the triangle-inequality form (|Omega_i| in place of rho |r|) is not what is judged
+    tautology = star_table(200, meets_frac=0.8)
+    tautology["ultimate_bound"] = 1.0
+    assert VC.ultimate_bound_verdict(*VC.count(VC.ultimate_bound_mask(tautology))).verdict == V.FAILS
 
 
 def test_recovery_rule():

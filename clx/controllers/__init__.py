@@ -2,6 +2,7 @@
 
 from ._baselines import ICL as ICL, ICLState as ICLState, NoCL as NoCL, SlotineLi as SlotineLi
 
+from ._conditions import thm1_gamma as thm1_gamma
 from ._controller import (
     AbstractController as AbstractController,
     Desired as Desired,

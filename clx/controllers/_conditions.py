@@ -87,6 +87,15 @@ def kn02_lower_bound(*, k_theta, lambda_min) -> float:
     return 1.0 / (4 * k_theta * lambda_min) if (k_theta > 0 and lambda_min > 0) else math.inf
 
 
+def thm1_gamma(*, alpha, kp, kr, kn1, k_theta, kn2, stack_lambda_min):
+    """Theorem 1's ``gamma`` of ``V' <= -gamma |y|^2``: ``min(min(alpha lambda_min(K_p),
+    lambda_min(K_r)) - 1/(4 k_n1), k_theta lambda_ - 1/(4 k_n2))`` (the proof's completed squares;
+    ``-inf`` with ``k_n1 = 0`` or ``k_n2 = 0``). Traceable; diagonal gains enter by their minima."""
+    tracking = jnp.minimum(jnp.min(alpha) * jnp.min(kp), jnp.min(kr)) - 1.0 / (4.0 * kn1)
+    learning = k_theta * stack_lambda_min - 1.0 / (4.0 * kn2)
+    return jnp.minimum(tracking, learning)
+
+
 def kn03_lower_bound(alphas) -> float:
     """(kn03): ``1/(4 min(alpha1, alpha2, alpha3))``."""
     return 1.0 / (4 * min(_min(a) for a in alphas))

@@ -82,6 +82,21 @@ class AbstractController(eqx.Module):
     def kappa(self, m1: float, m2: float, n: int, p: int) -> Scalar:
         """The theorem's overshoot constant ``sqrt(lambda2 / lambda1)``."""
 
+    def envelope_rate(self, m1, m2, n: int, p: int, stack_lambda_min) -> Scalar:
+        """Optional: the rate ``c`` of the theorem's envelope ``|y(t)| <= kappa |y(0)| exp(-c t)``
+        with the theorem's own constants at these gains (``stack_lambda_min``: ``lambda_min`` of
+        the recorded stack). NaN, the default: the theorem gives no rate for these gains (its
+        damping conditions fail, so its ``gamma <= 0``) or the law claims none."""
+        return jnp.full((), jnp.nan, jnp.result_type(float))
+
+    def residual_lemma(self, state, q: JointVector, dq: JointVector, des: Desired, constants, zeta_d1):
+        """Optional: the terms of the theorem's bound on the filtered-torque residual,
+        ``|Omega| <= rho(s) w``, at this state: ``(w, rho_own(s), rho_appendix(s))``, with the
+        bounding function the law's gains use and the one the appendix derives from the plant's
+        ``constants`` (``clx.systems.dynamics_constants``; ``zeta_d1 = sup |q_d'|``). ``None``, the
+        default: the law's theorem bounds no residual. Analysis only (it may use the velocity)."""
+        return None
+
     def check_dims(self, n: int, p: int) -> None:
         """Raise ValueError if a vector gain does not match the plant (called at trace time)."""
 

@@ -8,16 +8,25 @@ from typing import ClassVar
 import equinox as eqx
 import jax.numpy as jnp
 
+from ._bounding import appendix_rho1, appendix_rho3
+from ._conditions import OFB_BOUNDING_POLYNOMIAL, thm1_gamma
 from ._controller import AbstractController, Measurement
 from .._misc import as_float_array, check_dim, check_gain, gain_apply, gain_eig_range, gain_matrix, polynomial
 from .._types import Array, JointVector, ParamVector, Scalar
 
 
-def _kappa(position_gain, n, adaptation_gain_inverse_range, m1, m2) -> Scalar:
+def _lyapunov_bounds(position_gain, n, adaptation_gain_inverse_range, m1, m2) -> tuple[Scalar, Scalar]:
+    """``(lambda1, lambda2)`` of ``lambda1 |y|^2 <= V <= lambda2 |y|^2``, (lamdasa)/(lamdasb) and
+    (gammasOfb0)/(gammasOfb): half the extreme eigenvalues of the position gain, ``M`` and ``Gamma^-1``."""
     kmin, kmax = gain_eig_range(position_gain, n)
     gi_min, gi_max = adaptation_gain_inverse_range
     lam1 = 0.5 * jnp.minimum(jnp.minimum(kmin, m1), gi_min)
     lam2 = 0.5 * jnp.maximum(jnp.maximum(kmax, m2), gi_max)
+    return lam1, lam2
+
+
+def _kappa(position_gain, n, adaptation_gain_inverse_range, m1, m2) -> Scalar:
+    lam1, lam2 = _lyapunov_bounds(position_gain, n, adaptation_gain_inverse_range, m1, m2)
     return jnp.sqrt(lam2 / lam1)
 
 
@@ -136,6 +145,22 @@ class FSFB(_AbstractEstimateStateGradientCL):
     def cl_gain(self, state):
         return gain_matrix(self.gamma, state.shape[-1])
 
+    def residual_lemma(self, state, q, dq, des, constants, zeta_d1):
+        """(OmegaBoundFsfb): ``|Omega| <= rho1(|x|) |r|``, ``x = (e, r)``; the law's ``rho1`` and the
+        appendix's (``appendix_rho1``)."""
+        e, r = self._errors(Measurement(q=q, dq=dq), des)
+        s = jnp.sqrt(jnp.sum(e**2) + jnp.sum(r**2))
+        c0, c1 = appendix_rho1(constants, alpha=self.alpha, beta=self.beta, zeta_d1=zeta_d1)
+        return jnp.linalg.norm(r), polynomial(self.rho1, s), c0 + c1 * s
+
+    def envelope_rate(self, m1, m2, n, p, stack_lambda_min):
+        """(th01)'s envelope rate ``gamma / (2 lambda2)`` (``clx.controllers.thm1_gamma``); NaN when
+        ``gamma <= 0``: (kn01) or (kn02) fails, e.g. ``k_n1 = 0`` or ``k_n2 = 0``."""
+        gamma = thm1_gamma(alpha=self.alpha, kp=self.kp, kr=self.kr, kn1=self.kn1, k_theta=self.k_theta,
+                           kn2=self.kn2, stack_lambda_min=stack_lambda_min)
+        _, lam2 = _lyapunov_bounds(self.kp, n, _inverse_range(self.gamma, p), m1, m2)
+        return jnp.where(gamma > 0, gamma / (2.0 * lam2), jnp.nan)
+
 
 class SurrogateState(eqx.Module):
     """Internal state of an output-feedback law: velocity-surrogate filter ``w`` and integral ``psi``."""
@@ -188,6 +213,15 @@ class _AbstractOFB(AbstractController):
         eta = des.dqd - dq + self.alpha1 * e + self.alpha2 * e_f
         th = self.theta_hat(state, Measurement(q=q, dq=None), des)
         return jnp.concatenate([e, e_f, eta, theta - th])
+
+    def residual_lemma(self, state, q, dq, des, constants, zeta_d1):
+        """(OmegaOfb): ``|Omega| <= rho3(|z|) |z|``, ``z = (e, e_f, eta)``; ``rho3 = 1 + |z|`` (the
+        gain-condition facts' reading) and the appendix's (``appendix_rho3``)."""
+        n = q.shape[-1]
+        s = jnp.linalg.norm(self.error_vector(state, q, dq, des, jnp.zeros_like(self.theta_hat(
+            state, Measurement(q=q, dq=None), des)))[: 3 * n])
+        c0, c1 = appendix_rho3(constants, alpha1=self.alpha1, alpha2=self.alpha2, beta=self.beta, zeta_d1=zeta_d1)
+        return s, polynomial(jnp.asarray(OFB_BOUNDING_POLYNOMIAL), s), c0 + c1 * s
 
 
 class OFBGradient(_AbstractOFB):
@@ -243,6 +277,12 @@ class OFBGradient(_AbstractOFB):
 
     def kappa(self, m1, m2, n, p):
         return _kappa(self.ks, n, _inverse_range(self.gamma, p), m1, m2)
+
+    def envelope_rate(self, m1, m2, n, p, stack_lambda_min):
+        """NaN: (th02)'s ``gamma_1 = min(min(alpha) - 1/(4 k_n3), k_theta lambda_ - 1/(4 k_n2))`` needs the
+        damping numbers ``k_n2``, ``k_n3`` that (gradGains0)/(gradGains) turned into ``k`` and ``K_s``; the
+        law holds only ``k`` and ``K_s``, which do not determine them, so it claims no rate of its own."""
+        return jnp.full((), jnp.nan, jnp.result_type(float))
 
 
 class OFBComposite(_AbstractOFB):

@@ -30,9 +30,13 @@ from ..simulation._metrics import (
     theta_star_reach,
     theta_star_tolerance,
 )
+from ..simulation._decay import theorem_rate_metrics
 from ..simulation._perturbation import Perturbation, PerturbationLevels
 from ..simulation._sharding import shard_batch
-from ..simulation._simulate import STATUS_NAMES, simulate
+from ..simulation._lemma import lemma_metrics
+from ..simulation._simulate import STATUS_NAMES, Solution, simulate
+from ..stacks._stack import schedule
+from ..systems._constants import joint_samples
 from ..results._histograms import SIGNALS, count_bins
 from ._sampling import Plan
 
@@ -42,6 +46,13 @@ CORRECTED_COLUMNS = ("theta_star_error_final", "rate_theta_star", "certified_rat
                      "ultimate_bound", "t_reach_star", "rate_reach_star", "theta_star_tol")
 FLOAT_COLUMNS = (METRIC_COLUMNS + ("kappa", "lambda_min_stack", "stack_floor", "y0_norm", "e_max", "t_end")
                  + CORRECTED_COLUMNS)
+# Rates judged against the theorem's own rate (clx/simulation/_decay.py)
+THEOREM_COLUMNS = ("decay_rate_e", "decay_rate_theta", "decay_rate_y", "rate_theorem", "envelope_violated_at",
+                   "y_settled", "envelope_reveal_time")
+# The paper's lemma along the runs and the a-priori floor bound (clx/simulation/_lemma.py)
+LEMMA_COLUMNS = ("omega_ratio_max", "lemma_margin_own", "lemma_margin_appendix", "apriori_bound_own",
+                 "apriori_bound_appendix")
+FLOAT_COLUMNS = FLOAT_COLUMNS + THEOREM_COLUMNS + LEMMA_COLUMNS
 INITIAL_COLUMNS = ("e0", "theta_tilde0")  # |e(0)|, |theta_tilde(0)|: the region-of-attraction axes
 _COMPILED: dict = {}  # Plan.cache_key() -> CompiledBatch, a few per process
 
@@ -54,6 +65,41 @@ def log10_bins(series, lo: float, hi: float, bins: int):
     return jnp.where(jnp.isnan(series), -1, index).astype(jnp.int32)
 
 
+@dataclasses.dataclass(frozen=True)
+class SaveGrid:
+    """A run's save times: the output grid merged with the recording instants (host arrays).
+    ``output_rows`` / ``record_rows``: where each lands; ``record_window``, ``record_slot``: the
+    stack entry each recording fills."""
+
+    ts: np.ndarray
+    output_rows: np.ndarray
+    record_rows: np.ndarray
+    record_window: np.ndarray
+    record_slot: np.ndarray
+
+
+def save_grid(plan: Plan) -> SaveGrid:
+    sched = schedule(plan.stack, plan.config.t1)
+    index = np.asarray(sched.index, np.int64)
+    recordings = plan.stack.host_window_times(sched.num_windows).reshape(-1)[index]
+    ts = np.concatenate([np.asarray(plan.ts, np.float64), recordings])
+    order = np.argsort(ts, kind="stable")
+    position = np.argsort(order)
+    T = len(plan.ts)
+    return SaveGrid(ts=ts[order], output_rows=position[:T], record_rows=position[T:],
+                    record_window=index // sched.size, record_slot=index % sched.size)
+
+
+def saved_at(sol: Solution, rows: np.ndarray) -> Solution:
+    """``sol`` restricted to the saved rows ``rows``."""
+    def pick(x):
+        return None if x is None else jax.tree_util.tree_map(lambda a: a[rows], x)
+
+    fields = ("ts", "q", "dq", "e", "theta_hat", "theta_tilde", "tau", "tau_f", "y_norm", "state")
+    return eqx.tree_at(lambda s: [getattr(s, f) for f in fields], sol, [pick(getattr(sol, f)) for f in fields],
+                       is_leaf=lambda x: x is None)
+
+
 def measure_sample(plan: Plan, inputs: dict) -> dict:
     """Simulate and measure one sample (traceable; ``inputs`` as from ``Plan.sample_inputs``,
     one row)."""
@@ -61,13 +107,21 @@ def measure_sample(plan: Plan, inputs: dict) -> dict:
     system = eqx.tree_at(lambda s: s.theta, plan.system, inputs["theta"])
     gains = {**cfg.fixed_gains(), **{k: inputs[f"gain.{k}"] for k in plan.gain_names}}
     ctrl = plan.make_controller(gains)
-    sol = simulate(
-        system, ctrl, plan.sample_trajectory(inputs), plan.stack, q0=inputs["q0"], theta_hat0=inputs["theta_hat0"],
-        dq0=inputs["dq0"], t1=cfg.t1, ts=plan.ts, rtol=cfg.solver.rtol, atol=cfg.solver.atol,
+    trajectory = plan.sample_trajectory(inputs)
+    grid = save_grid(plan)
+    # Saved at the output grid and at every recording instant (each already ends a segment of the
+    # solve, so the extra saves take no step and change no value): the lemma and the a-priori floor
+    # bound read the state there.
+    sol_all = simulate(
+        system, ctrl, trajectory, plan.stack, q0=inputs["q0"], theta_hat0=inputs["theta_hat0"],
+        dq0=inputs["dq0"], t1=cfg.t1, ts=grid.ts, rtol=cfg.solver.rtol, atol=cfg.solver.atol,
         max_steps=cfg.solver.max_steps, divergence_bound=cfg.solver.divergence_bound,
-        solver=cfg.solver.method, lockstep=cfg.solver.lockstep,
+        solver=cfg.solver.method, lockstep=cfg.solver.lockstep, save_state=True,
         perturbation=sample_perturbation(plan, inputs),
     )
+    sol = saved_at(sol_all, grid.output_rows)
+    lemma = lemma_metrics(ctrl, system, trajectory, sol_all, grid.record_rows, grid.record_window,
+                          grid.record_slot, joint_samples(plan.system))
     e_norm = jnp.linalg.norm(sol.e, axis=-1)
     th_norm = jnp.linalg.norm(sol.theta_tilde, axis=-1)
     try:
@@ -75,6 +129,9 @@ def measure_sample(plan: Plan, inputs: dict) -> dict:
     except NotImplementedError:
         kappa = jnp.asarray(jnp.nan)
     metrics = run_metrics(sol.ts, e_norm, th_norm, sol.y_norm, kappa, sol.status)
+    rate = jnp.asarray(ctrl.envelope_rate(inputs["m1"], inputs["m2"], plan.n, plan.p, sol.lambda_min_stack),
+                       jnp.float64)
+    metrics.update(theorem_rate_metrics(sol.ts, e_norm, th_norm, sol.y_norm, kappa, rate, sol.status))
     success = sol.status == 0
     if cfg.success.e_final is not None:
         success &= metrics["e_final"] <= cfg.success.e_final
@@ -98,6 +155,7 @@ def measure_sample(plan: Plan, inputs: dict) -> dict:
         e_max=jnp.nanmax(e_norm),
         **metrics,
         **corrected,
+        **lemma,
         bins=log10_bins(series, lo, hi, cfg.output.hist_bins),
         traj=dict(q=sol.q, dq=sol.dq, e=sol.e, tau=sol.tau, theta_hat=sol.theta_hat, theta_tilde=sol.theta_tilde,
                   y_norm=sol.y_norm),

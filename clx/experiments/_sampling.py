@@ -39,7 +39,10 @@ ACTIVE_LEVELS = ("noise_rms", "disturbance_max", "coulomb", "drift")  # the leve
 RESERVED_COLUMNS = ("e_final", "theta_tilde_final", "rate_e", "rate_theta", "rate_y", "certified_rate", "sample",
                     "status", "kappa", "success", "assumption1", "grid_point", "theta_star_error_final",
                     "rate_theta_star", "certified_rate_star", "theta_star_floor", "ultimate_bound",
-                    "ultimate_bound_holds", "t_reach_star", "rate_reach_star", "theta_star_tol")
+                    "ultimate_bound_holds", "t_reach_star", "rate_reach_star", "theta_star_tol", "decay_rate_e",
+                    "decay_rate_theta", "decay_rate_y", "rate_theorem", "envelope_violated_at", "y_settled",
+                    "envelope_reveal_time", "omega_ratio_max", "lemma_margin_own",
+                    "lemma_margin_appendix", "apriori_bound_own", "apriori_bound_appendix")
 
 
 def input_key(name: str) -> int:

@@ -20,7 +20,7 @@ from ..stats._confidence import quantile_intervals
 RADIUS_EDGES = (0.0, 0.25, 0.5, 1.0, 1.5, 2.0, 2.5, 3.0, np.inf)
 MIN_BIN = 5  # radius bins with fewer runs are left out of tables
 PAPER_LAWS = ("fsfb", "ofb_gradient", "ofb_composite")
-RATE_COLUMNS = ("rate_e", "rate_theta", "rate_y", "certified_rate")
+RATE_COLUMNS = ("decay_rate_e", "decay_rate_theta", "decay_rate_y", "rate_theorem")
 RATE_QUANTILES = (0.05, 0.5, 0.95)
 
 
@@ -46,9 +46,10 @@ def fraction_intervals(df: pd.DataFrame) -> dict[str, dict]:
     """The batch's fractions, each ``clx.report._verdicts.interval`` (``{k, n, fraction, ci_lo, ci_hi}``)."""
     st = df.get("stalled")
     ok = df["status"] == "ok"
+    violated = pd.Series(np.isfinite(V._column(df, "envelope_violated_at")), index=df.index)
     masks = dict(ok=ok, diverged=df["status"] == "diverged", max_steps=df["status"] == "max_steps",
                  converged=V.converged_mask(df), floor=V.floor_mask(df, st if st is not None else None),
-                 certified=ok & (df["certified_rate"] > 0))
+                 violated=violated)
     return {key: V.interval(mask) for key, mask in masks.items()}
 
 
@@ -62,15 +63,20 @@ def batch_stats(df: pd.DataFrame) -> dict:
         n=n,
         ci=cis,
         **{key: ci["fraction"] for key, ci in cis.items()},
-        rate_e=percentile(ok["rate_e"], 50),
-        rate_theta=percentile(ok["rate_theta"], 50),
-        rate_y=percentile(ok["rate_y"], 50),
+        rate_e=percentile(V._column(ok, "decay_rate_e"), 50),
+        rate_theta=percentile(V._column(ok, "decay_rate_theta"), 50),
+        rate_y=percentile(V._column(ok, "decay_rate_y"), 50),
+        rate_theorem=percentile(V._column(df, "rate_theorem"), 50),
+        rate_ratio=percentile(V._column(ok, "decay_rate_y") / V._column(ok, "rate_theorem"), 50),
+        reveal=percentile(V._column(df, "envelope_reveal_time"), 50),
+        lemma_own=percentile(V._column(ok, "lemma_margin_own"), 100),
+        lemma_appendix=percentile(V._column(ok, "lemma_margin_appendix"), 100),
+        omega_ratio=percentile(V._column(ok, "omega_ratio_max"), 50),
         e_final=percentile(ok["e_final"], 50),
         theta_rel=percentile(ok["theta_rel"], 50),
         theta_rel_p5=percentile(ok["theta_rel"], 5),
         theta_rel_p95=percentile(ok["theta_rel"], 95),
         floor_pred=percentile(ok["floor_pred_rel"], 50) if "floor_pred_rel" in df else math.nan,
-        c50=percentile(ok["certified_rate"], 50),
         kappa=percentile(df["kappa"], 50),
         lambda_min=percentile(df["lambda_min_stack"], 50),
         stalled=float(np.nanmean(st)) if st is not None and np.isfinite(st).any() else math.nan,
@@ -111,16 +117,31 @@ def condition_check(folder: Folder) -> ConditionCheck:
 class TheoremBatch:
     folder: Folder
     conditions: ConditionCheck
-    in_hypotheses: bool
+    in_hypotheses: bool | None
     stats: dict
     verdict: V.Verdict
 
 
+def lemma_verified(df: pd.DataFrame) -> bool | None:
+    """Whether the bounding function the batch's gains use held along every ok run
+    (``lemma_margin_own <= 1``): None when the folder has no such measurement (a law without the
+    lemma, or a folder that predates it)."""
+    margins = V._column(ok_rows(df), "lemma_margin_own")
+    if not np.isfinite(margins).any():
+        return None
+    return bool(np.all(margins[np.isfinite(margins)] <= 1.0))
+
+
 def theorem_batch(folder: Folder, kind: str) -> TheoremBatch:
-    """A rates folder's evidence for its theorem (``kind``: ``exponential`` or ``asymptotic``)."""
+    """A rates folder's evidence for its theorem (``kind``: ``exponential`` or ``asymptotic``).
+    Inside the verified hypotheses: the gain conditions hold (run facts) and the bounding function
+    they rest on held along the runs (``lemma_verified``); None: the conditions hold, the lemma
+    was not measured."""
     check = condition_check(folder)
     inh = folder.meta.get("in_hypotheses")
-    inh = bool(check.satisfied) if inh is None else bool(inh)
+    conditions = bool(check.satisfied) if inh is None else bool(inh)
+    verified = lemma_verified(folder.df)
+    inh = False if not conditions or verified is False else (True if verified else None)
     fn = V.exponential_verdict if kind == "exponential" else V.asymptotic_verdict
     verdict = fn(folder.df, folder.df["stalled"], claim=folder.label, in_hypotheses=inh)
     return TheoremBatch(folder, check, inh, batch_stats(folder.df), verdict)

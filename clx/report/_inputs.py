@@ -205,10 +205,15 @@ def prepare(df: pd.DataFrame, config: dict, facts: list[dict]) -> pd.DataFrame:
     return df
 
 
-def add_stall_columns(df: pd.DataFrame, traj, ts) -> None:
-    """Per-run ``theta_half`` / ``stalled`` from saved trajectories, else the batch median band."""
+def add_stall_columns(df: pd.DataFrame, traj, ts, stack_complete: float | None = None) -> None:
+    """Per-run ``theta_half`` / ``stalled`` from saved trajectories, else the batch median band.
+    The stall test compares ``t1/2`` with ``t1``: void (NaN, no floor can be confirmed) when the
+    stack is completed (``stack_complete``) after ``t1/2``, since the CL term still changes then."""
     df["stalled"] = np.nan
     df["theta_half"] = np.nan
+    t_end = ts["time"].values[-1] if ts is not None and "time" in ts else None
+    if stack_complete is not None and t_end is not None and stack_complete > t_end / 2:
+        return
     if traj is not None and "theta_tilde_norm" in traj:
         t = np.asarray(traj["time"], float)
         ih = int(np.argmin(np.abs(t - t[-1] / 2)))
@@ -260,7 +265,8 @@ def load_folder(path) -> Folder:
         meta.update(json.loads((path / SIDE_CAR).read_text()))
     ts = xr.load_dataset(path / "timeseries.nc", engine="h5netcdf") if (path / "timeseries.nc").exists() else None
     traj = xr.load_dataset(path / "trajectories.nc", engine="h5netcdf") if (path / "trajectories.nc").exists() else None
-    add_stall_columns(df, traj, ts)
+    fixed = facts[0].get("refresh_period") is None and facts[0].get("stack_times")
+    add_stall_columns(df, traj, ts, stack_complete=max(facts[0]["stack_times"]) if fixed else None)
     return Folder(path=path, config=config, manifest=manifest, facts=facts, df=df, meta=meta, ts=ts, traj=traj)
 
 

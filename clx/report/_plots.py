@@ -63,14 +63,20 @@ def _hist(ax, values, label, color="C0"):
     ax.set_ylabel("samples")
 
 
+def _col(table, name) -> np.ndarray:
+    return table[name].to_numpy(float) if name in table else np.full(len(table), np.nan)
+
+
 def rate_histograms(table, path, title=""):
     fig, axes = _subplots(2, 2, figsize=(9, 6.5))
-    for ax, (col, label) in zip(axes.flat, [("rate_e", "fitted rate of |e| (1/s)"),
-                                            ("rate_theta", "fitted rate of |theta_tilde| (1/s)"),
-                                            ("rate_y", "fitted rate of |y| (1/s)"),
-                                            ("certified_rate", "certified rate (1/s), bound with kappa")]):
-        _hist(ax, table[col], label)
-    fig.suptitle(f"{title}: exponential rates over {len(table)} samples")
+    for ax, (values, label) in zip(axes.flat, [
+            (_col(table, "decay_rate_e"), "decay-phase rate of |e| (1/s)"),
+            (_col(table, "decay_rate_theta"), "decay-phase rate of |theta_tilde| (1/s)"),
+            (_col(table, "decay_rate_y"), "decay-phase rate of |y| (1/s)"),
+            (_col(table, "decay_rate_y") / _col(table, "rate_theorem"),
+             "measured / theorem's rate of |y| (none: the theorem gives no rate)")]):
+        _hist(ax, values, label)
+    fig.suptitle(f"{title}: decay rates over {len(table)} samples")
     _save(fig, path)
 
 
@@ -229,18 +235,21 @@ def batch_rates(batches, path: pathlib.Path, title: str) -> str:
     """Histograms of the rates and of the final parameter error; ``batches``: ``(label, ok_rows)``."""
     fig, axes = _subplots(1, 4, figsize=(15, 3.4))
     for label, ok in batches:
-        for ax, col in zip(axes[:3], ("rate_e", "rate_theta", "certified_rate")):
-            v = _finite(ok[col])
+        columns = (_col(ok, "decay_rate_e"), _col(ok, "decay_rate_theta"),
+                   _col(ok, "decay_rate_y") / _col(ok, "rate_theorem"))
+        for ax, values in zip(axes[:3], columns):
+            v = _finite(values)
             if v.size:
                 ax.hist(v, bins=40, histtype="step", label=label)
         v = np.log10(ok["theta_rel"].to_numpy(float).clip(1e-16))
         axes[3].hist(v[np.isfinite(v)], bins=40, histtype="step", label=label)
-    for ax, t in zip(axes, ("fitted rate of |e| (1/s)", "fitted rate of |theta_tilde| (1/s)",
-                            "certified rate c (bound with kappa)", "log10 |theta_tilde(t1)| / |theta|")):
+    for ax, t in zip(axes, ("decay-phase rate of |e| (1/s)", "decay-phase rate of |theta_tilde| (1/s)",
+                            "measured / theorem's rate of |y| (1: as predicted)", "log10 |theta_tilde(t1)| / |theta|")):
         ax.set_title(t, fontsize=9)
         ax.set_ylabel("runs")
-    for ax in axes[:3]:
+    for ax in axes[:2]:
         ax.axvline(0, color="k", lw=0.7)
+    axes[2].axvline(1, color="k", lw=0.7)
     axes[3].axvline(math.log10(V.ZERO_TOL), color="g", lw=0.7, ls="--")
     axes[3].axvline(math.log10(V.FLOOR_TOL), color="r", lw=0.7, ls="--")
     if axes[0].get_legend_handles_labels()[0]:  # none when no batch has an ok run

@@ -34,6 +34,7 @@ def write_report(rep: Writer) -> pathlib.Path:
     S.bound_check(rep)
     robustness(rep)
     what_holds(rep)
+    S.paper_flaws(rep)
     S.summary(rep)
     rep.out.write_text("\n".join(rep.lines) + "\n")
     return rep.out

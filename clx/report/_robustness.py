@@ -104,37 +104,41 @@ def what_holds(rep: Writer):
     folders = _corrected_folders(rep)
 
     _corrected_claim(
-        rep, folders, "### 1. Exponential convergence to theta* once the stack is complete",
+        rep, folders, "### 1. Ultimate boundedness about theta* once the stack is complete",
         VC.THETA_STAR_CRITERION, VC.theta_star_convergence_mask, VC.theta_star_convergence_verdict,
-        ["median |theta_hat(t1) - theta*|", "tolerance", "reached", "median t_reach (s)", "median rate to tol",
-         "median rate fitted on [t_c, t1]", "median certified c about theta*"],
+        ["median |theta_hat(t1) - theta*|", "tolerance", "reached", "median t_reach (s)", "median rate to tol"],
         lambda ok: [fmt(percentile(ok["theta_star_error_final"], 50)), fmt(percentile(ok["theta_star_tol"], 50)),
                     pct(np.isfinite(ok["t_reach_star"]).mean() if len(ok) else None),
-                    fmt(percentile(ok["t_reach_star"], 50)), fmt(percentile(ok["rate_reach_star"], 50)),
-                    fmt(percentile(ok["rate_theta_star"], 50)), fmt(percentile(ok["certified_rate_star"], 50))],
-        "Corrected claim 1: theta_hat -> theta* exponentially", "theta_star")
+                    fmt(percentile(ok["t_reach_star"], 50)), fmt(percentile(ok["rate_reach_star"], 50))],
+        "Corrected claim 1: theta_hat ultimately bounded about theta*", "theta_star")
 
     def bound_evidence(ok):
-        ratio = ok["theta_star_floor"] / ok["ultimate_bound"]
-        return [fmt(percentile(ok["theta_star_floor"], 50)), fmt(percentile(ok["ultimate_bound"], 50)),
-                fmt(percentile(ratio, 50)), fmt(percentile(ratio, 95))]
+        bound = V._column(ok, "apriori_bound_appendix")
+        ratio = ok["theta_star_floor"].to_numpy(float) / bound
+        return [fmt(percentile(ok["theta_star_floor"], 50)), fmt(percentile(bound, 50)),
+                fmt(percentile(ratio, 50)), fmt(percentile(ratio, 95)),
+                fmt(percentile(V._column(ok, "apriori_bound_own"), 50)),
+                fmt(percentile(V._column(ok, "lemma_margin_appendix"), 100))]
 
     _corrected_claim(
-        rep, folders, "### 2. Ultimate bound |theta - theta*| <= ||A^-1|| sum |Y_i| |Omega_i|",
+        rep, folders, "### 2. An a-priori floor bound from the tracking errors at the recording instants",
         VC.ULTIMATE_BOUND_CRITERION, VC.ultimate_bound_mask, VC.ultimate_bound_verdict,
-        ["median |theta - theta*|", "median bound", "median ratio", "95 % ratio"], bound_evidence,
-        "Corrected claim 2: ultimate bound on |theta - theta*|", "ultimate_bound")
+        ["median |theta - theta*|", "median a-priori bound (appendix rho)", "median ratio", "95 % ratio",
+         "median bound with the law's rho", "largest lemma margin (appendix rho)"], bound_evidence,
+        "Corrected claim 2: a-priori bound on |theta - theta*|", "ultimate_bound")
 
     rep.w("### 3. Recovery with a refreshed or an actual-state stack", "", f"**Criterion.** {VC.RECOVERY_CRITERION}", "")
     verdicts, rows = [], []
     for f in _recovery_folders(rep):
-        v = V.exponential_verdict(f.df, f.df["stalled"], claim=f.label, in_hypotheses=bool(f.meta.get("in_hypotheses")))
+        v = VC.recovery_batch_verdict(*VC.count(VC.recovery_mask(f.df)), claim=f.label)
         verdicts.append(v)
         ok = ok_rows(f.df)
         stack = f"refreshed ({fmt(f.refresh_period)} s)" if f.refreshed else "actual-state (ICL)"
         rows.append([f.label, f.controller, stack, len(f.df), fmt(percentile(ok["theta_rel"], 50)),
-                     fmt(percentile(ok["rate_theta"], 50)), pct(V.converged_mask(f.df).mean()), v.verdict])
+                     fmt(percentile(V._column(ok, "decay_rate_theta"), 50)), pct(V.converged_mask(f.df).mean()),
+                     v.verdict])
     if rows:
-        rep.w(md_table(["batch", "controller", "stack", "runs", "median theta_tilde(t1)/theta", "median rate_theta",
+        rep.w(md_table(["batch", "controller", "stack", "runs", "median theta_tilde(t1)/theta",
+                        "median decay rate theta",
                         "converged", "verdict"], rows), "")
     rep.verdict("Corrected claim 3: recovery of theta_tilde -> 0", VC.recovery_verdict(verdicts))

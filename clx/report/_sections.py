@@ -36,19 +36,27 @@ from ._text import (
     pct_interval,
     quantile_cell,
 )
-from ..stats._confidence import binomial_ci
+from ..stats._confidence import binomial_ci, smallest_clearing_batch
 
 
 def header(rep: Writer):
     rep.w("# clx: verdicts on the paper's claims", "")
     rep.w(f"Generated {datetime.datetime.now().astimezone().isoformat(timespec='seconds')} by `clx report` "
-          f"from {len(rep.folders)} results folders. Every criterion below is fixed in `clx/_verdicts*.py` and "
-          "was written before any of these runs; the thresholds are "
+          f"from {len(rep.folders)} results folders. Every criterion below is fixed in `clx/report/_verdicts*.py` "
+          "before the runs it judges (some cite a pilot measurement that motivated them, and say so); the "
+          "thresholds are "
           f"`HOLD_FRACTION = {V.HOLD_FRACTION}`, `FAIL_FRACTION = {V.FAIL_FRACTION}`, `ZERO_TOL = {V.ZERO_TOL}`, "
           f"`FLOOR_TOL = {V.FLOOR_TOL}`, `STALL_RATIO = {V.STALL_RATIO}`, "
           f"`ASYMPTOTIC_REDUCTION = {V.ASYMPTOTIC_REDUCTION}`. Every fraction is shown as `x % [lo, hi]`, its "
           f"exact two-sided {V.CONFIDENCE_TEXT} Clopper-Pearson interval (`clx.stats.binomial_ci`), and every "
-          "verdict rests on those bounds: a verdict is only as strong as the number of runs allows.", "")
+          "verdict rests on those bounds: a verdict is only as strong as the number of runs allows (an "
+          f"all-successful batch clears {V.HOLD_FRACTION} only from {smallest_clearing_batch(V.HOLD_FRACTION)} runs "
+          "on). Multiplicity: each claim's verdict combines its batches by `COMBINE_RULE` (any failing batch fails "
+          "it); the intervals are per batch, not adjusted for the number of batches, so across the report's "
+          "verdicts the chance that some interval misses is larger than 5 %.", "")
+    commits = sorted({(f.manifest.get("git_commit") or "-")[:8] for f in rep.folders})
+    if len(commits) > 1:
+        rep.w(f"**The folders ran at {len(commits)} commits** ({', '.join(commits)}): their columns may differ.", "")
     rows = []
     for f in rep.folders:
         m = f.manifest
@@ -102,6 +110,32 @@ def _envelopes_figure(rep: Writer, folders, name: str, title: str) -> str | None
     return P.batch_envelopes([(f.label, f.ts) for f in folders], rep.figdir / name, title)
 
 
+def hypotheses_text(b) -> str:
+    """What was verified along the runs: the lemma's margins with the law's and the appendix's
+    bounding functions (above 1: the lemma fails along a run)."""
+    s = b.stats
+    if not np.isfinite(s["lemma_own"]):
+        return "The bounding functions were not measured along these runs (hypotheses unverified)."
+    held = "held" if s["lemma_own"] <= 1 else "failed"
+    return (f"Along the runs the lemma |Omega| <= rho(s) w {held} with the law's bounding function (largest "
+            f"margin {s['lemma_own']:.3g}; median max |Omega|/w {s['omega_ratio']:.3g}); with the appendix's, "
+            f"derived from the plant's constants, the largest margin was {s['lemma_appendix']:.3g} (above 1: violated). "
+            f"Inside the verified hypotheses: **{ {True: 'yes', False: 'no', None: 'unverified'}[b.in_hypotheses] }**.")
+
+
+def measurement_rules(folders, *names) -> list[str]:
+    """The rules that defined the measured columns, as the folders' manifests recorded them (one
+    line per distinct text)."""
+    texts = []
+    for f in folders:
+        for name in names:
+            text = (f.manifest.get("rules") or {}).get(name)
+            if text and text not in texts:
+                texts.append(text)
+    return texts or ["(These folders predate the recorded measurement rules: rerun them for the decay-phase rates "
+                     "and the envelope test.)"]
+
+
 def theorem(rep: Writer, key: str):
     spec = CLAIMS[key]
     rep.w(f"## {spec['title']}", "", f"**Paper.** {spec['paper']}", "")
@@ -114,22 +148,26 @@ def theorem(rep: Writer, key: str):
         return
     batches = [theorem_batch(f, spec["kind"]) for f in folders]
     cond_lines = [f"- `{b.folder.label}`: gains {'satisfy' if b.conditions.satisfied else 'do not satisfy'} the "
-                  f"conditions: {conditions_text(b.conditions)}." for b in batches]
+                  f"conditions: {conditions_text(b.conditions)}. {hypotheses_text(b)}" for b in batches]
     rows = []
     for b in batches:
         s, v = b.stats, b.verdict
         rows.append([b.folder.label, s["n"], pct_ci(s, "ok"), pct_ci(s, "diverged"), pct_ci(s, "max_steps"), fmt(s["rate_e"]),
-                     fmt(s["rate_theta"]), fmt(s["rate_y"]), fmt(s["c50"]), pct_ci(s, "certified"), fmt(s["kappa"]),
+                     fmt(s["rate_theta"]), fmt(s["rate_y"]), fmt(s["rate_theorem"]), fmt(s["rate_ratio"]),
+                     pct_ci(s, "violated"), fmt(s["reveal"]), fmt(s["kappa"]),
                      fmt(s["theta_rel"]), fmt(s["theta_rel_p95"]), fmt(s["floor_pred"]), pct_ci(s, "converged"),
                      pct_ci(s, "floor"), pct_ci(v.numbers, "meets"), v.verdict])
     rep.w("**Evidence.** Gain conditions:", "", *cond_lines, "")
-    rep.w(md_table(["batch", "runs", "ok", "diverged", "max_steps", "median rate_e", "median rate_theta",
-                    "median rate_y", "median certified c", "certified (c>0)", "median kappa",
+    rep.w(md_table(["batch", "runs", "ok", "diverged", "max_steps", "median decay rate e", "median decay rate theta",
+                    "median decay rate y", "theorem's rate", "measured / theorem's rate (y)", "envelope violated",
+                    "median reveal time (s)", "median kappa",
                     "median theta_tilde(t1)/theta", "95 %", "predicted floor/theta (median)", "converged",
                     "on a floor", "meet all", "batch verdict"], rows), "")
+    rep.w(*measurement_rules(folders, "decay", "envelope"), "")
     rate_quantile_table(rep, [b.folder for b in batches])
     rep.w("`predicted floor` is `|theta - A^-1 b|` from the recorded stack (`A = sum Y_i^T Y_i`, "
-          "`b = sum Y_i^T U_i`): the estimate the CL term alone drives to once the gradient term has died out.", "")
+          "`b = sum Y_i^T U_i`): the estimate the CL term drives to, up to the persistent disturbance that the "
+          "residual tracking error leaves through the gradient term.", "")
     rep.fig(_rates_figure(rep, folders, f"rates_{key}.png", spec["title"]), f"rate distributions, {key}")
     rep.fig(_envelopes_figure(rep, folders, f"envelopes_{key}.png", spec["title"]), f"envelopes, {key}")
     for b in batches:
@@ -235,34 +273,52 @@ def baselines(rep: Writer):
         stack = "refreshed" if f.refreshed else ("none (k_theta = 0)" if f.controller == "no_cl" else "fixed")
         rows.append([f.label, f.controller, stack, s["n"], pct_ci(s, "ok"), pct_ci(s, "diverged"), fmt(s["e_final"]),
                      fmt(s["rate_e"]), fmt(s["rate_theta"]), fmt(s["theta_rel"]), fmt(s["theta_rel_p95"]),
-                     pct_ci(s, "converged"), pct_ci(s, "floor"), pct_ci(s, "certified"), fmt(s["c50"])])
+                     pct_ci(s, "converged"), pct_ci(s, "floor")])
     rep.w(f"Same random batch of initial conditions and plants in every row: **{same_batch(group)}**.", "",
           md_table(["batch", "controller", "stack", "runs", "ok", "diverged", "median |e(t1)|", "median rate_e",
-                    "median rate_theta", "median theta_tilde(t1)/theta", "95 %", "converged", "on a floor",
-                    "certified (c>0)", "median c"], rows), "",
-          "`certified` uses each law's own reference kappa (baselines have no theorem; their kappa is the "
-          "constant of the same quadratic Lyapunov bound with their gains).", "")
+                    "median rate_theta", "median theta_tilde(t1)/theta", "95 %", "converged", "on a floor"],
+                   rows), "",
+          *measurement_rules(group, "decay"), "")
     title = "baselines and Theorem 1 on the same batch"
     rep.fig(_envelopes_figure(rep, group, "envelopes_baselines.png", title), "baselines")
     rep.fig(_rates_figure(rep, group, "rates_baselines.png", title), "baseline rates")
 
 
 def bound_check(rep: Writer):
-    rep.w("## Theorem-bound check: `|y(t)| <= kappa |y(0)| exp(-c t)`", "",
-          "For every run, `certified_rate` is the largest `c` for which the bound holds at every saved time with "
-          "the theorem's own constant `kappa = sqrt(lambda2/lambda1)` (Theorem 3 claims no such bound; its kappa "
-          "is the Theorem-2 form with `P(0)`, a reference value only). A run with `c <= 0` overshoots `kappa`.", "")
+    rep.w("## Theorem-envelope check: `|y(t)| <= kappa |y(0)| exp(-c t)` with the theorem's own `kappa` and `c`", "",
+          *measurement_rules(rep.folders, "envelope"), "",
+          "The largest `c` for which the bound holds over a finite horizon (`certified_rate`, kept in every table) is "
+          "about `log(kappa |y(0)| / |y(t1)|) / t1`: positive for any run that ends below its start, so it decides "
+          "nothing and no rule reads it.", "")
     rows = []
     for f in rep.folders:
         if f.experiment not in ("rates", "baseline"):
             continue
-        ok = ok_rows(f.df)
         s = batch_stats(f.df)
-        q = rate_quantiles(f.df, ("certified_rate",))["certified_rate"]
-        rows.append([f.label, f.controller, s["n"], fmt(s["kappa"]), pct_ci(s, "certified")]
-                    + [quantile_cell(r) for _, r in q.iterrows()] + [fmt(percentile(ok["rate_y"], 50))])
-    rep.w(md_table(["batch", "controller", "runs", "median kappa", "bound holds (c > 0)", "c: 5 %", "median",
-                    "95 %", "median fitted rate of |y|"], rows), "")
+        rows.append([f.label, f.controller, s["n"], fmt(s["kappa"]), fmt(s["rate_theorem"]), pct_ci(s, "violated"),
+                     fmt(s["reveal"]), fmt(float(np.nanmax(f.df["t_end"]))), fmt(s["rate_y"]), fmt(s["rate_ratio"])])
+    rep.w(md_table(["batch", "controller", "runs", "median kappa", "theorem's rate c", "envelope violated",
+                    "median reveal time (s)", "t1 (s)", "median decay rate of |y|", "measured / theorem's rate"],
+                   rows), "")
+
+
+PAPER_FLAWS = (
+    "- (boundYdfS) bounds `sum_i Y_i^T Omega_i`, a constant frozen at the recording instants, by the current "
+    "`|r(t)|`, which tends to zero: the estimate settles at `theta* = A^-1 b`, not at `theta` (measured above).",
+    "- (th01)'s rate: `V <= lambda2 |y|^2` and `V' <= -gamma |y|^2` give `V(t) <= V(0) exp(-gamma t / lambda2)`, "
+    "so `|y|` decays at `gamma / (2 lambda2)`, half the printed `gamma / lambda2` (the report tests the halved rate).",
+    "- Theorem 3's `V_2` holds `P^-1(t)`, which grows without bound (`P' = -P Y_df^T Y_df P`): `V_2` is not "
+    "decrescent, so the *uniform* asymptotic stability claimed does not follow from the argument given.",
+    "- The appendix bounds a convolution pointwise, `|g1 * g2| <= |g1| |g2|`, and uses `|e'| <= |r|` and "
+    "`|e| <= |r| / alpha` pointwise; these hold for norms over time, not at each instant. Measured along the runs, "
+    "the lemma `|Omega| <= rho1 |r|` fails even with the appendix's own constants (`lemma_margin_appendix` above 1).",
+    "- `rho1_bar` is the supremum of `rho1(|x(t_i)|)` over the recording instants, which lie in the future of the "
+    "design: the gains that (kn02) and (gradGains) ask for depend on the states they are meant to control.",
+)
+
+
+def paper_flaws(rep: Writer):
+    rep.w("## Where the paper's argument breaks", "", *PAPER_FLAWS, "")
 
 
 def summary(rep: Writer):

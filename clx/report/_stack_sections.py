@@ -133,7 +133,8 @@ def floor_answer(rep: Writer, folders, placement=()):
               "at the recording instants. (boundYdfS) bounds that constant sum by the current `|r(t)|`, "
               "which tends to zero; a non-zero floor is the measured contradiction.", "")
         answer.append(f"measured/predicted floor ratio median {fmt(percentile(ratio, 50))} over {len(ratio)} runs")
-    for f in [f for f in rep.folders if f.controller == "icl"]:
+    # the exact loop only: the robustness batches' ICL runs have U_i != Y_f theta by design
+    for f in [f for f in rep.folders if f.controller == "icl" and f.experiment != "robustness"]:
         answer.append(f"the actual-state stack ({f.label}, `U_i = Y_f(t_i) theta` exactly) reaches "
                       f"{fmt(batch_stats(f.df)['theta_rel'])}")
     if answer:

@@ -14,8 +14,11 @@ Vocabulary (all fractions are over *all* runs of the batch unless "of ok runs" i
   second half of the run), judged per run from its saved trajectory, or, for runs whose
   trajectory is not saved, from the batch's median band. A large final error that is still
   decreasing is "not converged yet", which is never evidence of failure.
-- *certified*: ``certified_rate > 0``, i.e. ``|y(t)| <= kappa |y(0)| exp(-c t)`` holds over the
-  whole run for some ``c > 0`` with the theorem's own ``kappa``.
+- *envelope violated / tested*: the theorem's envelope ``kappa |y(0)| exp(-c t)`` with its own
+  ``kappa`` and rate ``c`` (``clx.simulation._decay``): violated at some saved time, and tested
+  when violated or the horizon reaches the time a violation could first show. (The largest ``c``
+  for which the bound holds, ``certified_rate``, is positive on any finite horizon and decides
+  nothing.)
 
 Every rule is stated on the exact two-sided ``CONFIDENCE`` (95 %) Clopper-Pearson interval
 ``[lo, hi]`` of the fraction it reads (``clx.stats.binomial_ci`` of ``k`` runs out of ``n``), in the
@@ -27,10 +30,12 @@ direction that makes a verdict only as strong as its evidence (with few runs the
 
 The rules (``*_CRITERION`` below are the texts the report prints):
 
-- Theorems 1/2 (exponential) and 3 (asymptotic): **holds** if the meeting fraction clears
-  ``HOLD_FRACTION`` (0.95); **fails** if the floor fraction clears ``FAIL_FRACTION`` (0.05), or the
-  diverged fraction does (gains inside the theorem's conditions), or (Theorems 1/2) the fraction
-  violating the bound for every ``c > 0`` does; otherwise **inconclusive**.
+- Theorems 1/2 (exponential) and 3 (asymptotic): **holds** if the batch is inside the verified
+  hypotheses and the meeting fraction clears ``HOLD_FRACTION`` (0.95); **fails** if the floor
+  fraction clears ``FAIL_FRACTION`` (0.05), or the diverged fraction does (gains inside the
+  theorem's conditions), or (Theorems 1/2) the fraction violating the theorem's envelope does;
+  otherwise **inconclusive**. A failure says what it rests on (``REFUTED``, ``FAILS_OUTSIDE``,
+  ``FAILS_ANALYTICALLY``).
 - The stack: **holds** if every placement has ``lambda_min > 0`` and its converged fraction clears
   ``HOLD_FRACTION``; **fails** if some placement with ``lambda_min > 0`` has a floor fraction that
   clears ``FAIL_FRACTION``, or none has ``lambda_min > 0``; otherwise **inconclusive**.
@@ -164,27 +169,46 @@ _FLOOR_TEXT = (
     f"|theta_tilde(t1/2)|`, per run where its trajectory is saved, else for the batch median"
 )
 
+_RULE_OF_RATES = (
+    f"The rate is the theorem's own: `rate_theorem` = gamma / (2 lambda2) from the batch's gains (none when its "
+    f"damping conditions fail, gamma <= 0), never one fitted to the run. A run *violates* the envelope when "
+    f"`|y(t)| > kappa |y(0)| exp(-rate_theorem t)` at some saved t (`envelope_violated_at`); it has *tested* the "
+    f"envelope when it violates it, its horizon reaches `envelope_reveal_time` (when the envelope falls to the "
+    f"level |y| settles at: before then a floor cannot show as a violation), or its decay-phase rate "
+    f"`decay_rate_y` is at least the theorem's (a slower law would cross the envelope)."
+)
+_KINDS_TEXT = (
+    "A failure is worded by what it rests on: **refuted inside the verified hypotheses** (the gain conditions "
+    "hold and the bounding functions were measured to hold along the runs), **fails outside the verified "
+    "hypotheses** (they were not verified, or do not hold), or **fails analytically, illustrated by simulation** "
+    "(the estimate settles at the CL fixed point theta* != theta, which the analysis predicts; the measured floor "
+    "matches the predicted one)."
+)
+
 EXPONENTIAL_CRITERION = (
-    f"Decided before the runs. {_BOUNDS} Let *meets* = status ok, `rate_e > 0`, `rate_theta > 0`, "
-    f"`|theta_tilde(t1)| <= {ZERO_TOL:g} |theta|` and `certified_rate > 0` (the bound with the "
-    f"theorem's own kappa holds for some c > 0). **holds** if the fraction of all runs that meet it "
-    f"clears {HOLD_FRACTION:g} (its {CONFIDENCE_TEXT} lower bound is >= {HOLD_FRACTION:g}). **fails** if "
-    f"the fraction of runs that diverge clears {FAIL_FRACTION:g} in a batch whose gains satisfy the "
-    f"theorem's gain conditions (divergence with other gains only makes it inconclusive), or the "
-    f"fraction that violate the bound for every c > 0 (`certified_rate <= 0`) clears {FAIL_FRACTION:g}, "
-    f"or the fraction on a floor ({_FLOOR_TEXT}) clears {FAIL_FRACTION:g}. Otherwise **inconclusive** "
-    f"(too few runs to clear a bound, too many runs hit the step limit, or errors still decreasing at t1)."
+    f"Decided before the runs. {_BOUNDS} {_RULE_OF_RATES} Let *meets* = status ok, "
+    f"`|theta_tilde(t1)| <= {ZERO_TOL:g} |theta|`, the envelope tested and not violated. **holds** if the batch is "
+    f"inside the verified hypotheses and the fraction of all runs that meet it clears {HOLD_FRACTION:g}. **fails** "
+    f"if the fraction that violate the envelope clears {FAIL_FRACTION:g}, or the fraction on a floor "
+    f"({_FLOOR_TEXT}) clears {FAIL_FRACTION:g}, or (inside the gain conditions) the diverged fraction clears "
+    f"{FAIL_FRACTION:g}. Otherwise **inconclusive** (too few runs to clear a bound, no rate for these gains, a "
+    f"horizon that ends before the reveal time: the report names the t1 that would decide). {_KINDS_TEXT}"
 )
 
 ASYMPTOTIC_CRITERION = (
-    f"Decided before the runs. {_BOUNDS} Theorem 3 claims asymptotic (not exponential) convergence, so "
-    f"rates are not required. Let *meets* = status ok, `|e(t1)| <= max({ASYMPTOTIC_REDUCTION:g} "
-    f"|e(0)|, {E_ABS_TOL:g})`, `|theta_tilde(t1)| <= {ASYMPTOTIC_REDUCTION:g} |theta_tilde(0)|` and "
-    f"a decreasing trend (`rate_e > 0`, `rate_theta > 0`). **holds** if the meeting fraction clears "
-    f"{HOLD_FRACTION:g}. **fails** if the diverged fraction clears {FAIL_FRACTION:g} in a batch whose "
-    f"gains satisfy the theorem's conditions, or the fraction on a floor ({_FLOOR_TEXT}) clears "
-    f"{FAIL_FRACTION:g}. Otherwise **inconclusive**."
+    f"Decided before the runs. {_BOUNDS} Theorem 3 claims asymptotic (not exponential) convergence (its P(t) -> 0 "
+    f"makes a rate test inappropriate), so it is judged by the reduction of the errors over the horizon: *meets* "
+    f"= status ok, `|e(t1)| <= max({ASYMPTOTIC_REDUCTION:g} |e(0)|, {E_ABS_TOL:g})` and `|theta_tilde(t1)| <= "
+    f"{ASYMPTOTIC_REDUCTION:g} |theta_tilde(0)|`. **holds** if the batch is inside the verified hypotheses and the "
+    f"meeting fraction clears {HOLD_FRACTION:g}. **fails** if the fraction on a floor ({_FLOOR_TEXT}) clears "
+    f"{FAIL_FRACTION:g}, or (inside the gain conditions) the diverged fraction does. Otherwise **inconclusive**. "
+    f"{_KINDS_TEXT}"
 )
+
+REFUTED = "refuted inside the verified hypotheses"
+FAILS_OUTSIDE = "fails outside the verified hypotheses"
+FAILS_ANALYTICALLY = "fails analytically, illustrated by simulation"
+PREDICTED_FLOOR_MATCH = (0.5, 2.0)  # measured / predicted floor (median): "matches the analysis"
 
 
 def _base_numbers(df: pd.DataFrame) -> dict:
@@ -194,24 +218,52 @@ def _base_numbers(df: pd.DataFrame) -> dict:
     n = len(df)
     ok = st == "ok"
     rel = df["theta_tilde_final"] / df["theta_norm"]
+    rate = _column(df, "rate_theorem")
+    violated = np.isfinite(_column(df, "envelope_violated_at"))
+    reveal = _column(df, "envelope_reveal_time")
+    horizon = _column(df, "t_end")
+    tested = envelope_tested(df)
     masks = dict(
         ok=ok,
         diverged=st == "diverged",
         max_steps=st == "max_steps",
-        rate_e_pos=ok & (df["rate_e"] > 0),
-        rate_theta_pos=ok & (df["rate_theta"] > 0),
         converged=converged_mask(df),
-        certified=ok & (df["certified_rate"] > 0),
-        bound_violated=ok & (df["certified_rate"] <= 0),
+        has_rate=pd.Series(np.isfinite(rate), index=df.index),
+        violated=pd.Series(violated, index=df.index),
+        tested=pd.Series(tested, index=df.index),
     )
     nums = dict(n=n, ci={})
     for key, mask in masks.items():
         _put(nums, key, mask)
+    floor_ratio = rel * df["theta_norm"] / df["stack_floor"] if "stack_floor" in df else pd.Series(np.nan, df.index)
     nums.update(
         theta_rel_median=float(np.nanmedian(rel[ok])) if ok.any() else math.nan,
         theta_rel_p95=float(np.nanpercentile(rel[ok], 95)) if ok.any() else math.nan,
+        floor_ratio_median=float(np.nanmedian(floor_ratio[ok])) if ok.any() and np.isfinite(floor_ratio[ok]).any()
+        else math.nan,
+        rate_theorem=float(np.nanmedian(rate)) if np.isfinite(rate).any() else math.nan,
+        reveal_p95=float(np.nanpercentile(reveal, 95)) if np.isfinite(reveal).any() else math.nan,
+        horizon=float(np.nanmax(horizon)) if np.isfinite(horizon).any() else math.nan,
     )
     return nums
+
+
+def envelope_tested(df: pd.DataFrame) -> np.ndarray:
+    """Per run: the theorem's envelope was put to the test over the horizon. With a rate from the
+    theorem, either it was violated, or the run reached its reveal time (the envelope fell to the
+    level the error settles at), or its decay phase ran at least at the theorem's rate (a slower
+    law would have crossed the envelope). Otherwise a violation may still lie beyond t1."""
+    rate = _column(df, "rate_theorem")
+    violated = np.isfinite(_column(df, "envelope_violated_at"))
+    with np.errstate(invalid="ignore"):
+        revealed = _column(df, "envelope_reveal_time") <= _column(df, "t_end")
+        fast = _column(df, "decay_rate_y") >= rate
+    return np.isfinite(rate) & (violated | revealed | fast)
+
+
+def _column(df: pd.DataFrame, name: str) -> np.ndarray:
+    """A float column, all NaN when the folder predates it."""
+    return df[name].to_numpy(float) if name in df else np.full(len(df), np.nan)
 
 
 def _put(nums: dict, key: str, mask) -> dict:
@@ -221,64 +273,99 @@ def _put(nums: dict, key: str, mask) -> dict:
     return ci
 
 
-def _convergence_verdict(df, stalled, claim, in_hypotheses, meets, criterion, bound_rule: bool) -> Verdict:
-    """The shared rule of Theorems 1-3 (``EXPONENTIAL_CRITERION`` / ``ASYMPTOTIC_CRITERION``)."""
+def _failure_kind(in_hypotheses, nums) -> str:
+    return REFUTED if in_hypotheses is True else FAILS_OUTSIDE
+
+
+def _floor_kind(in_hypotheses, nums) -> str:
+    lo, hi = PREDICTED_FLOOR_MATCH
+    if math.isfinite(nums["floor_ratio_median"]) and lo <= nums["floor_ratio_median"] <= hi:
+        return FAILS_ANALYTICALLY
+    return _failure_kind(in_hypotheses, nums)
+
+
+def _convergence_verdict(df, stalled, claim, in_hypotheses, meets, criterion, envelope_rule: bool) -> Verdict:
+    """The shared rule of Theorems 1-3 (``EXPONENTIAL_CRITERION`` / ``ASYMPTOTIC_CRITERION``).
+    ``in_hypotheses``: True (gain conditions hold and the bounding functions were verified along
+    the runs), None (gain conditions hold, bounding functions not verified), False (outside)."""
     nums = _base_numbers(df)
     ci_meets = _put(nums, "meets", meets)
     ci_floor = _put(nums, "floor", floor_mask(df, stalled))
     nums["stalled"] = _stall_summary(stalled)
+    nums["in_hypotheses"] = in_hypotheses
     if nums["n"] == 0:
         return Verdict(claim, INCONCLUSIVE, "no runs", criterion, nums)
     ci = nums["ci"]
     fails = []
-    if in_hypotheses and clears(ci["diverged"], FAIL_FRACTION):
-        fails.append(evidence(ci["diverged"], "diverged"))
-    if bound_rule and clears(ci["bound_violated"], FAIL_FRACTION):
-        fails.append(evidence(ci["bound_violated"], "violate the bound with the theorem's kappa for every c > 0"))
+    if in_hypotheses is not False and clears(ci["diverged"], FAIL_FRACTION):
+        fails.append((_failure_kind(in_hypotheses, nums), evidence(ci["diverged"], "diverged")))
+    if envelope_rule and clears(ci["violated"], FAIL_FRACTION):
+        fails.append((_failure_kind(in_hypotheses, nums), evidence(ci["violated"], "violate the theorem's envelope")
+                      + f" (its rate {nums['rate_theorem']:.3g} 1/s)"))
     if clears(ci_floor, FAIL_FRACTION):
-        fails.append(evidence(ci_floor, "on a parameter-error floor") + f" (median |theta_tilde|/|theta| "
-                     f"{nums['theta_rel_median']:.3g}, stalled over the second half)")
+        fails.append((_floor_kind(in_hypotheses, nums), evidence(ci_floor, "on a parameter-error floor")
+                      + f" (median |theta_tilde|/|theta| {nums['theta_rel_median']:.3g}, stalled over the second "
+                        f"half; measured / predicted floor {nums['floor_ratio_median']:.3g})"))
     if fails:
-        return Verdict(claim, FAILS, "; ".join(fails) + f": lower bound >= {FAIL_FRACTION:g}", criterion, nums)
-    if clears(ci_meets, HOLD_FRACTION):
+        kinds = sorted({kind for kind, _ in fails}, key=[REFUTED, FAILS_ANALYTICALLY, FAILS_OUTSIDE].index)
+        text = "; ".join(why for _, why in fails)
+        verdict = Verdict(claim, FAILS, f"{kinds[0]}: {text}: lower bound >= {FAIL_FRACTION:g}", criterion, nums)
+        verdict.numbers["kind"] = kinds[0]
+        return verdict
+    if in_hypotheses is True and clears(ci_meets, HOLD_FRACTION):
         return Verdict(claim, HOLDS, evidence(ci_meets, "meet every condition") + f": lower bound >= {HOLD_FRACTION:g}",
                        criterion, nums)
     why = evidence(ci_meets, "meet every condition") + f": lower bound < {HOLD_FRACTION:g}"
+    if in_hypotheses is not True:
+        why += ("; the batch is not inside the verified hypotheses, so it cannot hold" if in_hypotheses is False else
+                "; the bounding functions were not verified along the runs, so it cannot hold")
     if ci_floor["k"]:
         why += f"; {evidence(ci_floor, 'on a floor')}: lower bound < {FAIL_FRACTION:g}"
-    if clears(ci["diverged"], FAIL_FRACTION) and not in_hypotheses:
+    if clears(ci["diverged"], FAIL_FRACTION) and in_hypotheses is False:
         why += f"; {evidence(ci['diverged'], 'diverged')}, but these gains do not satisfy the theorem's conditions"
-    if bound_rule and nums["max_steps"] > 0:
-        why += f"; {evidence(ci['max_steps'], 'hit the step limit')}"
+    if envelope_rule:
+        if ci["has_rate"]["k"] == 0:
+            why += ("; the theorem gives no rate for these gains (rate_theorem NaN: gamma <= 0, its damping conditions "
+                    "fail, or the law's gains do not determine gamma)")
+        elif not clears(ci["tested"], HOLD_FRACTION):
+            why += (f"; {evidence(ci['tested'], 'tested the envelope')}: the horizon "
+                    f"({nums['horizon']:.3g} s) ends before the envelope can reveal a violation; t1 = "
+                    f"{nums['reveal_p95']:.3g} s would decide (95th percentile of the reveal times)")
+        if nums["max_steps"] > 0:
+            why += f"; {evidence(ci['max_steps'], 'hit the step limit')}"
     st = _stall_summary(stalled)
     if st is False or (isinstance(st, float) and st < FAIL_FRACTION):
         why += "; parameter errors still decreasing at t1 (no floor), horizon too short to tell"
-    elif st is None and bound_rule:
+    elif st is None and envelope_rule:
         why += "; stall of the parameter error could not be assessed"
     return Verdict(claim, INCONCLUSIVE, why, criterion, nums)
 
 
-def exponential_verdict(df: pd.DataFrame, stalled, claim: str = "exponential", in_hypotheses: bool = True) -> Verdict:
-    """Theorems 1 and 2: exponential convergence of ``y`` (or ``v``) with the bound (th01)/(th02).
-    ``in_hypotheses``: whether the batch's gains satisfy the theorem's gain conditions; only then
-    does divergence count against the claim (outside them it makes the verdict inconclusive)."""
-    meets = converged_mask(df) & (df["rate_e"] > 0) & (df["rate_theta"] > 0) & (df["certified_rate"] > 0)
-    return _convergence_verdict(df, stalled, claim, in_hypotheses, meets, EXPONENTIAL_CRITERION, bound_rule=True)
+def exponential_verdict(df: pd.DataFrame, stalled, claim: str = "exponential", in_hypotheses: bool | None = True
+                        ) -> Verdict:
+    """Theorems 1 and 2: exponential convergence of ``y`` (or ``v``) inside the envelope (th01)/(th02)
+    with the theorem's own ``kappa`` and rate (``EXPONENTIAL_CRITERION``). ``in_hypotheses``: True
+    (gain conditions hold, bounding functions verified along the runs), None (conditions hold,
+    bounding functions unverified) or False; only True can hold, and divergence counts against the
+    claim only when the gain conditions hold."""
+    violated = np.isfinite(_column(df, "envelope_violated_at"))
+    meets = converged_mask(df) & envelope_tested(df) & ~violated
+    return _convergence_verdict(df, stalled, claim, in_hypotheses, meets, EXPONENTIAL_CRITERION, envelope_rule=True)
 
 
-def asymptotic_verdict(df: pd.DataFrame, stalled, claim: str = "asymptotic", in_hypotheses: bool = True) -> Verdict:
-    """Theorem 3: uniform asymptotic convergence of ``e`` and ``theta_tilde`` to zero
-    (``in_hypotheses`` as for ``exponential_verdict``)."""
+def asymptotic_verdict(df: pd.DataFrame, stalled, claim: str = "asymptotic", in_hypotheses: bool | None = True
+                       ) -> Verdict:
+    """Theorem 3: uniform asymptotic convergence of ``e`` and ``theta_tilde`` to zero, judged by
+    their reduction over the horizon (``ASYMPTOTIC_CRITERION``; ``in_hypotheses`` as for
+    ``exponential_verdict``)."""
     ok = _status(df) == "ok"
     e_tol = np.maximum(ASYMPTOTIC_REDUCTION * df["e0"], E_ABS_TOL)
     meets = (
         ok
         & (df["e_final"] <= e_tol)
         & (df["theta_tilde_final"] <= ASYMPTOTIC_REDUCTION * df["theta_tilde0"])
-        & (df["rate_e"] > 0)
-        & (df["rate_theta"] > 0)
     )
-    return _convergence_verdict(df, stalled, claim, in_hypotheses, meets, ASYMPTOTIC_CRITERION, bound_rule=False)
+    return _convergence_verdict(df, stalled, claim, in_hypotheses, meets, ASYMPTOTIC_CRITERION, envelope_rule=False)
 
 
 STACK_CRITERION = (

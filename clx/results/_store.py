@@ -34,7 +34,8 @@ from .._errors import FolderError
 
 # Columns the plots and the printed summary read back (the rest stays on disk).
 PLOT_COLUMNS = ("sample", "grid_point", "status", "success", "e_final", "theta_tilde_final", "rate_e", "rate_theta",
-                "rate_y", "certified_rate", "kappa", "lambda_min_stack", "e0", "theta_tilde0")
+                "rate_y", "certified_rate", "kappa", "lambda_min_stack", "e0", "theta_tilde0", "decay_rate_e",
+                "decay_rate_theta", "decay_rate_y", "rate_theorem")
 
 
 def now() -> str:

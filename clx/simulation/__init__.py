@@ -9,6 +9,15 @@ from ._closed_loop import (
     desired as desired,
     measure as measure,
 )
+from ._decay import (
+    MEASUREMENT_RULES as MEASUREMENT_RULES,
+    decay_fit as decay_fit,
+    decay_rate as decay_rate,
+    envelope_reveal_time as envelope_reveal_time,
+    envelope_violation_time as envelope_violation_time,
+    paper_rate as paper_rate,
+    settled_level as settled_level,
+)
 from ._metrics import (
     certified_rate as certified_rate,
     certified_rate_after as certified_rate_after,

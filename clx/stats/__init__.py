@@ -12,6 +12,7 @@ from ._confidence import (
     quantile_interval as quantile_interval,
     quantile_intervals as quantile_intervals,
     roa_grid as roa_grid,
+    smallest_clearing_batch as smallest_clearing_batch,
     zero_failure_bound as zero_failure_bound,
     zero_failure_sample_size as zero_failure_sample_size,
 )

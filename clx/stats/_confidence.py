@@ -119,6 +119,25 @@ def zero_failure_sample_size(accuracy: float, confidence: float) -> int:
     return int(math.ceil(math.log(1.0 / delta) / -math.log1p(-eps)))
 
 
+def smallest_clearing_batch(threshold: float, confidence: float = DEFAULT_CONFIDENCE) -> int:
+    """Smallest ``n`` whose all-successful batch (``n`` of ``n``) has a two-sided Clopper-Pearson
+    lower bound (``binomial_ci`` at ``confidence``) of at least ``threshold``: the fewest runs that
+    can clear it. Found by doubling and bisection on ``binomial_ci`` itself."""
+    threshold = _check_level("threshold", threshold)
+
+    def clears(n):
+        return binomial_ci(n, n, confidence)[0] >= threshold
+
+    hi = 1
+    while not clears(hi):
+        hi *= 2
+    lo = hi // 2  # does not clear (or 0)
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        lo, hi = (lo, mid) if clears(mid) else (mid, hi)
+    return hi
+
+
 def order_statistic_ranks(n: int, q: float, confidence: float = DEFAULT_CONFIDENCE) -> tuple[int, int, float]:
     """1-based ranks ``(l, u)`` and the coverage of the interval ``[x_(l), x_(u)]`` for the
     ``q``-quantile of ``n`` i.i.d. samples. With ``B ~ Binomial(n, q)`` (the number of samples
