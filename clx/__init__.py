@@ -1,7 +1,7 @@
 """clx: adaptive controllers of Euler-Lagrange systems, simulated by the thousands in JAX.
 
 The layers, each a subpackage with its public names in its ``__init__`` (imports run downwards;
-``.importlinter`` checks it):
+the import-linter contract in ``pyproject.toml`` checks it):
 
     systems, trajectories, stacks   the plant, the desired motion, the CL history stack
     controllers                     the law contract, the paper's laws, baselines, gain conditions
