@@ -49,7 +49,10 @@ BAD = [
     (["sampling.dq0=0.2"], "sampling.dq0", ["Assumption 1", "violate_assumption1: true"]),
     (["sampling.violate_assumption1=true"], "sampling.violate_assumption1", ["dq0 is zero"]),
     (["sampling.qo=0.1"], "sampling.qo", ["unknown key", "allowed: dq0, q0, theta, theta_hat0, violate_assumption1"]),
-    (["solver.rtoll=1e-6"], "solver.rtoll", ["unknown key", "allowed: atol, divergence_bound, lockstep, max_steps, method, rtol"]),
+    (["solver.rtoll=1e-6"], "solver.rtoll", ["unknown key", "allowed: atol, divergence_bound, dt0, lockstep, max_steps, method, rtol"]),
+    (["solver.method=euler"], "solver.dt0", ["required", "'euler'", "fixed-step"]),
+    (["solver.method=euler", "solver.dt0=0.03"], "solver.dt0", ["multiple of dt0", "0.25 is not", "output.n_save"]),
+    (["solver.dt0=0"], "solver.dt0", ["greater than 0"]),
     (["solver.rtol=-1"], "solver.rtol", ["greater than 0"]),
     (["solver.max_steps=many"], "solver.max_steps", ["valid integer", "'many'"]),
     (["n_samples=0"], "n_samples", ["greater than 0"]),
@@ -173,7 +176,8 @@ def test_grid_sizes_and_sampled_value_forms():
 
 def test_the_solver_key_takes_every_name_in_clx_solvers_and_only_those():
     for name in clx.SOLVERS:
-        assert load_config(BASE, [f"solver.method={name}"]).solver.method == name
+        step = ["solver.dt0=0.01"] if name == "euler" else []  # a fixed step, on the instants' grid
+        assert load_config(BASE, [f"solver.method={name}"] + step).solver.method == name
     found, message = problems(["solver.method=rk45"])
     assert "solver.method" in found
     for name in clx.SOLVERS:
@@ -189,3 +193,5 @@ def test_lockstep_option_and_the_fingerprint_of_older_configs():
     assert lock.solver.lockstep is True and lock.fingerprint() != plain.fingerprint()
     found, _ = problems(["solver.lockstep=sometimes"])
     assert "solver.lockstep" in found
+    assert load_config(BASE, ["solver.dt0=null"]).fingerprint() == plain.fingerprint()
+    assert load_config(BASE, ["solver.dt0=0.01"]).fingerprint() != plain.fingerprint()

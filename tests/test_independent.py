@@ -203,3 +203,47 @@ def test_simulate_matches_independent_implementation(law):
     np.testing.assert_allclose(sol.q, q_ref, rtol=1e-7, atol=1e-8)
     np.testing.assert_allclose(sol.theta_hat, th_ref, rtol=1e-7, atol=1e-8)
     np.testing.assert_allclose(sol.tau, tau_ref, rtol=1e-7, atol=1e-7)
+
+
+def euler_run(loop: Loop, dt: float):
+    """Forward Euler on ``loop``'s right-hand side, ``z_{k+1} = z_k + dt f(k dt, z_k)``, recording
+    the stack (the loop's own tau_f, Y_df) at each t_i before the step that leaves it."""
+    y, steps, out = loop.initial_state(), int(round(T1 / dt)), {}
+    for k in range(steps + 1):
+        t = k * dt
+        on = lambda times: np.isclose(times, t, rtol=0.0, atol=1e-9 * dt)
+        if np.any(on(TS)):
+            out[float(TS[on(TS)][0])] = (y[:2].copy(), loop.theta_hat(t, y), loop.rhs(t, y)[1])
+        if np.any(on(STACK_TIMES)):
+            q, dq, tau_f, Ydf, _ = loop.split(y)
+            loop.Y.append(Ydf.copy())
+            loop.U.append(tau_f.copy())
+            qd, dqd, _, _ = desired(t)
+            e, r = qd - q, dqd - dq + loop.g["alpha"] * (qd - q)
+            loop.rho.append(loop.g["rho1"][0] + loop.g["rho1"][1] * np.sqrt(e @ e + r @ r))
+        if k < steps:
+            y = y + dt * loop.rhs(t, y)[0]
+    return [np.array([out[float(t)][k] for t in TS]) for k in range(3)]
+
+
+def test_fixed_step_euler_matches_a_numpy_euler_loop():
+    """``solver=diffrax.Euler(), dt0`` is the discrete-time loop, step for step: the same iterates
+    as a numpy Euler loop of the same closed loop to 1e-12 (kn2 = 0: its lambda_d comes from each
+    side's own offline filter solve, which agree to ~1e-10 only)."""
+    import diffrax
+
+    gains, dt = dict(FSFB, kn2=0.0), 0.005
+    q_ref, th_ref, tau_ref = euler_run(Loop("fsfb", gains), dt)
+    sol = clx.simulate(clx.systems.TwoLinkPlanar(theta=THETA), clx.controllers.FSFB(**gains),
+                       clx.trajectories.SinusoidRamp(), clx.Stack(times=STACK_TIMES), q0=jnp.asarray(Q0),
+                       theta_hat0=jnp.asarray(THETA_HAT0), t1=T1, ts=TS, solver=diffrax.Euler(), dt0=dt)
+    assert int(sol.status) == 0 and int(sol.num_steps) == round(T1 / dt)
+    assert np.max(np.abs(th_ref[-1] - THETA_HAT0)) > 0.05
+    np.testing.assert_allclose(sol.q, q_ref, rtol=0.0, atol=1e-12)
+    np.testing.assert_allclose(sol.theta_hat, th_ref, rtol=0.0, atol=1e-12)
+    np.testing.assert_allclose(sol.tau, tau_ref, rtol=0.0, atol=1e-12)
+    # against the continuous loop the Euler iterates are O(dt) off: a step-size choice is visible
+    exact = clx.simulate(clx.systems.TwoLinkPlanar(theta=THETA), clx.controllers.FSFB(**gains),
+                         clx.trajectories.SinusoidRamp(), clx.Stack(times=STACK_TIMES), q0=jnp.asarray(Q0),
+                         theta_hat0=jnp.asarray(THETA_HAT0), t1=T1, ts=TS, rtol=1e-10, atol=1e-12)
+    assert np.max(np.abs(np.asarray(exact.q) - q_ref)) > 1e-5

@@ -14,6 +14,9 @@ from ._registry import CONTROLLERS, DEFAULT_TRAJECTORY, SYSTEMS, TRAJECTORIES, l
 from .._errors import ConfigWarning
 from ._plants import check_plants
 from ._sampled import can_be_nonzero
+from ..simulation._simulate import check_step_grid
+from ..simulation._solver_choice import FIXED_STEP_SOLVERS
+from ..stacks._stack import schedule
 from ._schema import ExperimentConfig, gain_fields
 from . import _user_sections as U
 
@@ -178,11 +181,30 @@ def check_semantics(config: ExperimentConfig) -> list[tuple[str, str]]:
     if not any(path.startswith(("sampling.theta", "system")) for path, _ in problems):
         problems += check_plants(system, config.sampling.theta)
 
+    problems += _step_grid_problems(config)
+
     # --- output
     lo, hi = config.output.hist_range
     if not lo < hi:
         problems.append(("output.hist_range", f"impossible range [{lo}, {hi}]: need low < high (log10 units)"))
     return problems
+
+
+def _step_grid_problems(config: ExperimentConfig) -> list[tuple[str, str]]:
+    """A fixed-step method needs ``solver.dt0``, and every segment boundary on its grid."""
+    if config.solver.method not in FIXED_STEP_SOLVERS:
+        return []
+    dt0 = config.solver.dt0
+    if dt0 is None:
+        return [("solver.dt0", f"required with solver.method {config.solver.method!r} (a fixed-step method): the "
+                               "constant step in seconds, e.g. 0.005")]
+    try:
+        stack = config.build_stack()
+        check_step_grid(dt0, schedule(stack, config.t1).boundaries(stack, config.t1),
+                        np.linspace(0.0, config.t1, config.output.n_save))
+    except ValueError as err:
+        return [("solver.dt0", f"{err}; choose stack.times, t1 and output.n_save on the step grid")]
+    return []
 
 
 MAX_CHUNKS = 1_000_000  # files per results folder: 3 per chunk

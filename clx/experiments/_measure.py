@@ -65,7 +65,7 @@ def measure_sample(plan: Plan, inputs: dict) -> dict:
         system, ctrl, plan.sample_trajectory(inputs), plan.stack, q0=inputs["q0"], theta_hat0=inputs["theta_hat0"],
         dq0=inputs["dq0"], t1=cfg.t1, ts=plan.ts, rtol=cfg.solver.rtol, atol=cfg.solver.atol,
         max_steps=cfg.solver.max_steps, divergence_bound=cfg.solver.divergence_bound,
-        solver=cfg.solver.method, lockstep=cfg.solver.lockstep,
+        solver=cfg.solver.method, lockstep=cfg.solver.lockstep, dt0=cfg.solver.dt0,
         perturbation=sample_perturbation(plan, inputs),
     )
     e_norm = jnp.linalg.norm(sol.e, axis=-1)

@@ -30,9 +30,11 @@ Schema (defaults in brackets)::
     stack:      {times: [t1, ..., tN] | {linspace: [start, stop, N]}, refresh: null | {period: T}}
     sampling:   q0 [0.0], theta ["nominal"], theta_hat0 [0.0], dq0 [0.0],
                 violate_assumption1: bool [false]  (needed to give a non-zero dq0)
-    solver:     {method [auto] (auto | tsit5 | kencarp5 | kencarp5_arm | kencarp4 | etdrk4 | rodas5 | rodas5p),
+    solver:     {method [auto] (auto | tsit5 | kencarp5 | kencarp5_arm | kencarp4 | etdrk4 | rodas5 | rodas5p | euler),
                  rtol [1e-6], atol [1e-8], max_steps [100000], divergence_bound [1e6],
-                 lockstep [false] (every run of a chunk takes the chunk's steps: see clx.simulate)}
+                 lockstep [false] (every run of a chunk takes the chunk's steps: see clx.simulate),
+                 dt0 [null] (euler: the constant step, required; the stack's instants, t1 and the
+                 save times t1 k / (n_save - 1) must be multiples of it; adaptive methods: the first step)}
     output:     {n_save [101], n_trajectories [8], hist_bins [240], hist_range [[-14, 6]],
                  plots [true]}
     success:    {e_final [0.01], theta_tilde_final [null]}   a sample succeeds when its status
@@ -218,8 +220,9 @@ class ExperimentConfig(Strict):
         d.pop("description", None)
         d.pop("n_samples_request", None)  # the count it resolved to is n_samples
         d["output"].pop("plots", None)
-        if not d["solver"].get("lockstep"):  # the default: configs from before the option keep their hash
-            d["solver"].pop("lockstep", None)
+        for key in ("lockstep", "dt0"):  # at their defaults: configs from before the options keep their hash
+            if not d["solver"].get(key):
+                d["solver"].pop(key, None)
         return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
 
     def user_files(self) -> dict[str, dict]:

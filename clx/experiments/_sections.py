@@ -116,6 +116,8 @@ class SolverConfig(Strict):
     max_steps: int = Field(100_000, gt=0)
     divergence_bound: float = Field(1e6, gt=0)
     lockstep: bool = Field(False, description="every run of a batch takes the batch's steps (clx.simulate)")
+    dt0: float | None = Field(None, gt=0, description="the constant step of a fixed-step method (euler); the first "
+                                                      "step of an adaptive one")
 
 
 class OutputConfig(Strict):

@@ -14,9 +14,9 @@ import numpy as np
 from ._closed_loop import ClosedLoopState, closed_loop, closed_loop_vector_field, desired, initial_controller_state, measure
 from ..controllers._controller import AbstractController, Filters
 from ..solvers._lockstep import SegmentResult, lockstep_segment
-from .._misc import errors_as_nan
+from .._misc import errors_as_nan, is_concrete
 from ._solver_choice import resolve_solver
-from ..solvers._stepsize import GuardedController, diverged, rms_norm
+from ..solvers._stepsize import GuardedConstantStep, GuardedController, diverged, fixed_step, rms_norm
 from ..stacks._stack import (
     CLTerm, Schedule, Stack, StackMemory, filter_inputs_known, lambda_min, schedule, segments, stack_regressors,
 )
@@ -99,7 +99,12 @@ def simulate(
     ``Solution.assumption1``). ``ts``: save times (default ``n_save`` points on ``[0, t1]``).
     ``solver``: a name in ``clx.SOLVERS`` (default ``"auto"``: ``"kencarp5"``, i.e. ``clx.IMEXKenCarp``
     with the CL term implicit and the rest explicit, for a law that exposes ``cl_gain``, else
-    ``"tsit5"``; see ``clx.auto_solver``) or any diffrax solver, with a PID step-size controller;
+    ``"tsit5"``; see ``clx.auto_solver``) or any diffrax solver: one with an error estimate gets a
+    PID step-size controller, one without (``diffrax.Euler()``, name ``"euler"``) constant steps
+    of ``dt0`` (required then), so that a discrete-time loop is reproduced step for step (its stack
+    then stores the loop's own filter ``Y_df(t_i)``, not the offline solve's); every
+    save time, recording instant and ``t1`` must then be a multiple of ``dt0`` (a boundary off the
+    grid would split a step). ``dt0`` of an adaptive solver is only its first step.
     ``max_steps`` bounds each segment between recording instants. The run never raises on a
     numerical failure: ``Solution.status`` says ``ok``, ``max_steps`` or ``diverged``.
     ``t1``, tolerances and sizes are static (Python numbers); arrays may be traced, so
@@ -146,6 +151,9 @@ def simulate(
         if not float(value) > 0:
             raise ValueError(f"{name} must be positive, got {value}")
     sched = schedule(stack, t1)
+    if fixed_step(solver):
+        check_step_grid(dt0, sched.boundaries(stack, t1), ts)
+        lockstep = False  # every run of a batch already takes the same steps
     # Known before the run in every experiment (fixed beta, trajectory and instants): solved once,
     # outside this run's program (clx.filtered_desired_regressor).
     stack_Y = None
@@ -175,6 +183,23 @@ def simulate(
             perturbation,
             bool(lockstep),
         )
+
+
+def check_step_grid(dt0, boundaries, ts) -> None:
+    """Raise ``ValueError`` unless ``dt0`` is positive and the concrete segment boundaries
+    (recording instants, save times, ``t1``) lie on its grid (to 1e-6 of a step)."""
+    if dt0 is None or not float(dt0) > 0:
+        raise ValueError(f"a fixed-step solver (no error estimate, e.g. diffrax.Euler) needs dt0 > 0, got {dt0}")
+    dt0 = float(dt0)
+    for what, times in (("recording instant (and t1)", boundaries), ("save time", ts)):
+        if not is_concrete(times):
+            continue
+        times = np.asarray(times, float)
+        steps = times / dt0
+        off = np.flatnonzero(np.abs(steps - np.round(steps)) > 1e-6 * np.maximum(1.0, np.abs(steps)))
+        if off.size:
+            raise ValueError(f"with the fixed step dt0 = {dt0:g} every {what} must be a multiple of dt0 (a boundary off "
+                             f"the grid splits a step); {times[off[0]]:g} is not")
 
 
 def _where(pred, a, b):
@@ -227,9 +252,13 @@ def _simulate(
     # solve, inlined by XLA): tracing and batching the program take half the time (12.6-14.0 s ->
     # 5.1-6.8 s for the default config's experiment program, compile time unchanged).
     term = diffrax.ODETerm(eqx.filter_jit(closed_loop_vector_field))
-    step_controller = GuardedController(
-        pid=diffrax.PIDController(rtol=rtol, atol=atol, norm=rms_norm), bound=divergence_bound
-    )
+    constant_steps = fixed_step(solver)
+    if constant_steps:
+        step_controller = GuardedConstantStep(bound=divergence_bound)
+    else:
+        step_controller = GuardedController(
+            pid=diffrax.PIDController(rtol=rtol, atol=atol, norm=rms_norm), bound=divergence_bound
+        )
 
     # Segments between the recording instants and the save times, in time order (``segments``, built
     # before the jit). Each segment is one diffeqsolve; at its end the state is saved and/or U_i recorded.
@@ -265,8 +294,8 @@ def _simulate(
         run_args = eqx.filter(args, eqx.is_array)
         sol = solve(ta, tb, alive, dt, _where(alive, state, state0), run_args)
         seg_steps = sol.num_steps
-        # Next segment starts with this one's mean accepted step (the PID controller adapts it).
-        dt = jnp.where(alive & (seg_steps > 0), (sol.t_reached - ta) / jnp.maximum(seg_steps, 1), dt)
+        if not constant_steps:  # the next segment starts with this one's mean accepted step (PID adapts it)
+            dt = jnp.where(alive & (seg_steps > 0), (sol.t_reached - ta) / jnp.maximum(seg_steps, 1), dt)
         state = _where(alive, sol.y1, state)
         t_end = jnp.where(alive, sol.t_reached, t_end)
         steps = steps + jnp.where(alive, seg_steps, 0)
@@ -275,13 +304,10 @@ def _simulate(
         # Record U_i = tau_f(t_i): the segment ends exactly at t_i.
         des = desired(system, trajectory, tb, False)
         meas = measure(controller, state.q, state.dq, tb, perturbation)
-        recorded = memory.record(
-            window,
-            slot,
-            state.tau_f,
-            controller.record_value(meas, des),
-            controller.record_regressor(state.ctrl, Filters(state.tau_f, state.Y_df), meas),
-        )
+        Y_i = controller.record_regressor(state.ctrl, Filters(state.tau_f, state.Y_df), meas)
+        if Y_i is None and constant_steps:  # a discrete-time loop stores its own filter's Y_df(t_i)
+            Y_i = state.Y_df
+        recorded = memory.record(window, slot, state.tau_f, controller.record_value(meas, des), Y_i)
         memory = _where((status == Status.OK) & (kind == 0), recorded, memory)
         return (state, memory, status, t_end, steps, dt), out
 

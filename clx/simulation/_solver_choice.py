@@ -43,7 +43,9 @@ def closed_loop_arm_linear_part(t, s: ClosedLoopState, args) -> ClosedLoopState:
     return ops
 
 
-SOLVERS = ("auto", "etdrk4", "kencarp5", "kencarp5_arm", "kencarp4", "rodas5", "rodas5p", "tsit5")
+SOLVERS = ("auto", "etdrk4", "euler", "kencarp5", "kencarp5_arm", "kencarp4", "rodas5", "rodas5p", "tsit5")
+
+FIXED_STEP_SOLVERS = ("euler",)  # the names without an error estimate: constant steps of dt0
 
 
 DEFAULT_SOLVER = "auto"  # why: benchmarks/notes.md, "The solver (issue 9)" sections
@@ -72,7 +74,7 @@ def resolve_solver(solver, controller: AbstractController | None = None, init_st
     ``"rodas5"``, ``"rodas5p"``: ``Rodas5``, the whole loop's Jacobian each step (the fewest
     steps, insensitive to every stiff gain, for any law: the choice for large damping gains; a
     step costs ~8.5 KenCarp5 steps); ``"kencarp4"``, ``"etdrk4"``: the other structured solvers;
-    ``"tsit5"``: explicit Tsit5. A diffrax solver is used as given (explicit RK tableaus with
+    ``"tsit5"``: explicit Tsit5; ``"euler"``: forward Euler on constant steps (``dt0``). A diffrax solver is used as given (explicit RK tableaus with
     unrolled stages); an unbound ``IMEXKenCarp`` or ``ETDRK4`` gets the closed loop's operator."""
     if solver is None or isinstance(solver, str):
         name = DEFAULT_SOLVER if solver is None else solver.lower()
@@ -90,6 +92,8 @@ def resolve_solver(solver, controller: AbstractController | None = None, init_st
             return IMEXKenCarp(linear_part=closed_loop_arm_linear_part, variant=5)
         elif name.startswith("kencarp"):
             solver = IMEXKenCarp(variant=int(name[-1]))
+        elif name == "euler":
+            return diffrax.Euler()
         else:
             solver = diffrax.Tsit5()
     if isinstance(solver, ETDRK4) and solver.linear_part is None:

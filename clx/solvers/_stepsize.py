@@ -58,3 +58,35 @@ class GuardedController(diffrax.AbstractAdaptiveStepSizeController):
         blew_up = keep & diverged(y1_candidate, self.bound)
         result = diffrax.RESULTS.where(blew_up, diffrax.RESULTS.event_occurred, result)
         return keep, next_t0, next_t1, made_jump, state, result
+
+
+def fixed_step(solver: diffrax.AbstractSolver) -> bool:
+    """Whether ``solver`` gives no error estimate (``diffrax.Euler``): it runs on constant steps."""
+    return not isinstance(solver, diffrax.AbstractAdaptiveSolver)
+
+
+class GuardedConstantStep(diffrax.AbstractStepSizeController):
+    """Constant steps of ``dt0`` for a solver without an error estimate, with the divergence guard
+    of ``GuardedController``. A solve over ``[t0, t1]`` takes ``round((t1 - t0) / dt0)`` equal
+    steps (at least one): boundaries on the ``dt0`` grid give the grid's steps exactly, where
+    ``diffrax.ConstantStepSize``'s ``ceil`` would add a sliver step to a span that rounding made
+    a hair longer than a whole number of steps."""
+
+    bound: float = 1e6
+
+    def wrap(self, direction):
+        return self
+
+    def init(self, terms, t0, t1, y0, dt0, args, func, error_order):
+        if dt0 is None:
+            raise ValueError("a fixed-step solver (no error estimate) needs dt0")
+        steps = jnp.maximum(jnp.round((t1 - t0) / dt0), 1.0)
+        return t0 + (t1 - t0) / steps, (jnp.ones((), jnp.int32), steps, t0, t1)
+
+    def adapt_step_size(self, t0, t1, y0, y1_candidate, args, y_error, error_order, controller_state):
+        done, steps, start, end = controller_state
+        done = done + 1
+        t_next = jnp.where(done >= steps, end, start + (end - start) * (done / steps))
+        result = diffrax.RESULTS.where(diverged(y1_candidate, self.bound), diffrax.RESULTS.event_occurred,
+                                       diffrax.RESULTS.successful)
+        return True, t1, t_next, False, (done, steps, start, end), result
