@@ -12,6 +12,7 @@ import numpy as np
 
 from ._registry import CONTROLLERS, DEFAULT_TRAJECTORY, SYSTEMS, TRAJECTORIES, load_from_file
 from .._errors import ConfigWarning
+from ._plant_params import check_plant_arguments
 from ._plants import check_plants
 from ._sampled import can_be_nonzero
 from ..simulation._simulate import check_step_grid
@@ -70,11 +71,21 @@ def check_semantics(config: ExperimentConfig) -> list[tuple[str, str]]:
     if problems:
         return problems
     try:
+        fixed_args, drawn_args, arg_defaults = config.system_params()
+    except ValueError as err:
+        path, _, message = str(err).partition(": ")
+        return [(path, message)]
+    try:
         system = config.build_system()
     except Exception as err:  # noqa: BLE001
         problems.append(("system", _err_text(err)))
         return problems
     n, p = system.n, system.p
+    if drawn_args:
+        if config.sampling.theta.kind != "nominal":
+            problems.append(("sampling.theta", f"must be nominal when system arguments are drawn per run "
+                                               f"({', '.join(drawn_args)}): each run's theta is then the factory's"))
+        problems += check_plant_arguments(config.system_factory(), fixed_args, drawn_args, arg_defaults, system)
     problems += size_limits(config)
 
     # --- trajectory

@@ -65,15 +65,18 @@ def load_from_file(path: str | pathlib.Path, name: str):
     return getattr(module, name)
 
 
+def system_factory(name: str | None = None, module: str | None = None):
+    """The class or factory of a built-in system by name, or ``name`` loaded from the file ``module``."""
+    if module is not None:
+        return load_from_file(module, name or "make_system")
+    if name not in SYSTEMS:
+        raise ValueError(f"unknown system {name!r}; known: {sorted(SYSTEMS)}")
+    return SYSTEMS[name]
+
+
 def make_system(name: str | None = None, module: str | None = None, **kwargs) -> AbstractSystem:
     """A built-in system by name, or ``name`` loaded from the file ``module``; ``kwargs`` go to it."""
-    if module is not None:
-        factory = load_from_file(module, name or "make_system")
-    else:
-        if name not in SYSTEMS:
-            raise ValueError(f"unknown system {name!r}; known: {sorted(SYSTEMS)}")
-        factory = SYSTEMS[name]
-    system = factory(**kwargs)
+    system = system_factory(name, module)(**kwargs)
     if not isinstance(system, AbstractSystem):
         raise ValueError(f"{name!r} returned {type(system).__name__}, not an AbstractSystem")
     return system

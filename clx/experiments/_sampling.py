@@ -30,6 +30,7 @@ from ._sampled import Sampled, can_be_nonzero
 from ._jax_setup import enable_x64
 from ._schema import ExperimentConfig
 from ._sections import perturbation_entries
+from ._plant_params import PlantArguments, entry_shape as argument_shape
 from ._user_sections import entry_shape
 
 PERTURBATION_KEY = "perturbation"  # the input name whose key draws a sample's perturbation waveforms
@@ -115,6 +116,8 @@ class Plan:
     trajectory_params: list = dataclasses.field(default_factory=list)
     trajectory_factory: object = None
     trajectory_fixed: dict = dataclasses.field(default_factory=dict)
+    plant_arguments: PlantArguments | None = None  # system factory arguments drawn per run
+    nominals: dict = dataclasses.field(default_factory=dict)  # input name -> what its relative forms scale
 
     # -- sizes
     @property
@@ -155,11 +158,12 @@ class Plan:
         if self._random_jit is None:
             random_specs = {k: v for k, v in self.inputs_spec.items() if v[0].is_random}
             seed = self.config.seed
-            nominal = jnp.asarray(self.system.theta, jnp.float64)
+            theta = jnp.asarray(self.system.theta, jnp.float64)
+            nominals = {k: jnp.asarray(v, jnp.float64) for k, v in self.nominals.items()}
 
             def draw_one(j):
                 key = jax.random.fold_in(jax.random.PRNGKey(seed), j)
-                return {name: draw(s, jax.random.fold_in(key, input_key(name)), shape, nominal)
+                return {name: draw(s, jax.random.fold_in(key, input_key(name)), shape, nominals.get(name, theta))
                         for name, (s, shape, _) in random_specs.items()}
 
             self._random_jit = jax.jit(jax.vmap(draw_one))
@@ -209,10 +213,24 @@ class Plan:
                 values = np.stack([np.broadcast_to(v, shape) for v in s.params])
                 value = values[multi[axis]]
             out[name] = np.ascontiguousarray(value, dtype=np.float64)
+        if self.plant_arguments is not None:  # the run's theta is its drawn arguments' (plant_params)
+            drawn = {k: out[f"system.{k}"] for k in self.plant_arguments.names}
+            out["theta"] = np.ascontiguousarray(self.plant_arguments.theta(drawn))
+        if cfg.sampling.q0_relative_to_desired:
+            out["q0"] = out["q0"] + self.desired_q0(out)
         out["m1"], out["m2"] = plant_inertia_bounds(self.system, out["theta"], self.bounds_cache)
         if self.perturbed:
             out["perturbation_key"] = self.perturbation_keys(j)
         return out
+
+    def desired_q0(self, inputs: dict) -> np.ndarray:
+        """``q_d(0)`` of each sample's trajectory (host values, one row per sample)."""
+        count = len(inputs["q0"])
+        if not self.trajectory_params:
+            return np.broadcast_to(np.asarray(self.trajectory.position(0.0), float), (count, self.n))
+        drawn = {k: jnp.asarray(inputs[f"trajectory.{k}"]) for k in self.trajectory_params}
+        return np.asarray(jax.vmap(lambda d: self.sample_trajectory(
+            {f"trajectory.{k}": v for k, v in d.items()}).position(0.0))(drawn), float)
 
     # -- controllers
     def make_controller(self, gains: dict):
@@ -251,6 +269,7 @@ class Plan:
             if name == "dq0" and not self.config.sampling.violate_assumption1:
                 continue
             base = name[len("gain."):] if name.startswith("gain.") else name.replace("trajectory.", "trajectory_", 1)
+            base = base.replace("system.", "system_", 1)
             base = base[len("perturbation."):] if base.startswith("perturbation.") else base
             if name.startswith("gain.") and base in RESERVED_COLUMNS:
                 base = f"gain_{base}"
@@ -300,12 +319,19 @@ def make_plan(config: ExperimentConfig, out) -> Plan:
     traj_fixed, traj_sampled = config.trajectory_params()
     for name, s in traj_sampled.items():
         spec[f"trajectory.{name}"] = (s, entry_shape(trajectory, name, s), None)
+    system_fixed, system_drawn, system_nominal = config.system_params()
+    for name, s in system_drawn.items():
+        spec[f"system.{name}"] = (s, argument_shape(s, system_nominal.get(name)), None)
+    plant_arguments = None
+    if system_drawn:
+        plant_arguments = PlantArguments(config.system_factory(), _float_lists(system_fixed), list(system_drawn))
     return Plan(
         config=config, out=pathlib.Path(out), system=system, trajectory=trajectory,
         stack=config.build_stack(), controller_cls=cls, controller_extra=extra,
         ts=np.linspace(0.0, config.t1, config.output.n_save), inputs_spec=spec, gain_names=gain_names,
         trajectory_params=list(traj_sampled), trajectory_factory=config.trajectory_factory(),
-        trajectory_fixed=_float_lists(traj_fixed),
+        trajectory_fixed=_float_lists(traj_fixed), plant_arguments=plant_arguments,
+        nominals={f"system.{k}": v for k, v in system_nominal.items()},
     )
 
 

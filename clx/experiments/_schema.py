@@ -17,7 +17,9 @@ Schema (defaults in brackets)::
     t1: float > 0                              required (seconds)
     system:     {name: str, module: file.py, <overrides of the system, e.g. theta: [...]>}
                 name: a registered system (clx.experiments._registry.SYSTEMS), or with ``module`` the class /
-                factory defined in that Python file (path relative to the config file)
+                factory defined in that Python file (path relative to the config file); an override
+                given as a distribution (m2: {relative_uniform: 0.2}, relative to the factory's default)
+                is drawn per run, and the run's theta is the factory's (``plant_params.py``)
     trajectory: {name: str, module: file.py, <its fields, e.g. amplitude: [...]>}   [the system's default]
                 name: a registered trajectory, or with ``module`` the class / factory in that file;
                 a field given as a distribution ({uniform: [...]}, ...) is drawn per run
@@ -29,7 +31,9 @@ Schema (defaults in brackets)::
                 controller=MyLaw)``)
     stack:      {times: [t1, ..., tN] | {linspace: [start, stop, N]}, refresh: null | {period: T}}
     sampling:   q0 [0.0], theta ["nominal"], theta_hat0 [0.0], dq0 [0.0],
-                violate_assumption1: bool [false]  (needed to give a non-zero dq0)
+                violate_assumption1: bool [false]  (needed to give a non-zero dq0),
+                q0_relative_to_desired: bool [false]  (q(0) = q_d(0) + the q0 draw; the q0_* columns
+                hold q(0))
     solver:     {method [auto] (auto | tsit5 | kencarp5 | kencarp5_arm | kencarp4 | etdrk4 | rodas5 | rodas5p | euler),
                  rtol [1e-6], atol [1e-8], max_steps [100000], divergence_bound [1e6],
                  lockstep [false] (every run of a chunk takes the chunk's steps: see clx.simulate),
@@ -65,6 +69,7 @@ import numpy as np
 import yaml
 from pydantic import AfterValidator, BeforeValidator, Field, PrivateAttr, model_validator
 
+from ._plant_params import nominal_value, split_system_params
 from ._registry import DEFAULT_TRAJECTORY, make_system
 from ..stacks._stack import Refresh, Stack
 from ._sampled import Sampled, plain_data
@@ -156,8 +161,20 @@ class ExperimentConfig(Strict):
     def controller_class(self):
         return user_sections.controller_factory(self)
 
+    def system_factory(self):
+        return user_sections.load_system_factory(self.system.name, self.system.module)
+
+    def system_params(self) -> tuple[dict, dict[str, Sampled], dict]:
+        """The system factory's ``(fixed arguments, arguments drawn per run, their defaults)``."""
+        return split_system_params(self.system.overrides, self.system_factory())
+
     def build_system(self):
-        return make_system(name=self.system.name, module=self.system.module, **_to_arrays(self.system.overrides))
+        """The nominal plant (a drawn argument at its default or ``plant_params.nominal_value``)."""
+        fixed, sampled, nominal = self.system_params()
+        if not sampled:
+            return make_system(name=self.system.name, module=self.system.module, **_to_arrays(self.system.overrides))
+        args = {**_to_arrays(fixed), **{k: nominal_value(s, nominal.get(k)) for k, s in sampled.items()}}
+        return self.system_factory()(**args)  # the factory that builds each run's theta (PlantArguments)
 
     def trajectory_spec(self) -> tuple[str, dict]:
         if self.trajectory.name is not None:
@@ -223,6 +240,8 @@ class ExperimentConfig(Strict):
         for key in ("lockstep", "dt0"):  # at their defaults: configs from before the options keep their hash
             if not d["solver"].get(key):
                 d["solver"].pop(key, None)
+        if not d["sampling"].get("q0_relative_to_desired"):
+            d["sampling"].pop("q0_relative_to_desired", None)
         return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
 
     def user_files(self) -> dict[str, dict]:

@@ -104,6 +104,7 @@ class SamplingConfig(Strict):
     theta_hat0: SampledParam = Field(default_factory=lambda: parse_sampled(0.0, relative=True))
     dq0: SampledInput = Field(default_factory=lambda: parse_sampled(0.0, relative=False))
     violate_assumption1: bool = False
+    q0_relative_to_desired: bool = Field(False, description="q(0) = q_d(0) + the q0 draw")
 
     def entries(self) -> dict[str, Sampled]:
         return {"q0": self.q0, "theta": self.theta, "theta_hat0": self.theta_hat0, "dq0": self.dq0}

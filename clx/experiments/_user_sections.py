@@ -22,7 +22,7 @@ import pathlib
 
 import numpy as np
 
-from ._registry import CONTROLLERS, TRAJECTORIES, load_from_file
+from ._registry import CONTROLLERS, TRAJECTORIES, load_from_file, system_factory
 from ..simulation._user_check import UserCodeError, accepted_parameters, check_user_controller, check_user_trajectory, describe_source
 from ._sampled import Sampled, parse_sampled
 
@@ -45,6 +45,13 @@ def is_user_controller(config) -> bool:
 
 def is_user_trajectory(config) -> bool:
     return config.trajectory.module is not None or config._trajectory_object is not None
+
+
+def load_system_factory(name: str | None, module: str | None):
+    """The class or factory of the config's system (a file imported once per version)."""
+    if module is not None:
+        return load_attribute(module, name or "make_system")
+    return system_factory(name, None)
 
 
 def controller_factory(config):
