@@ -247,3 +247,11 @@ def test_fixed_step_euler_matches_a_numpy_euler_loop():
                          clx.trajectories.SinusoidRamp(), clx.Stack(times=STACK_TIMES), q0=jnp.asarray(Q0),
                          theta_hat0=jnp.asarray(THETA_HAT0), t1=T1, ts=TS, rtol=1e-10, atol=1e-12)
     assert np.max(np.abs(np.asarray(exact.q) - q_ref)) > 1e-5
+
+
+def test_theta_jacobian_is_the_hand_written_regressor():
+    """``clx.systems.theta_jacobian`` of the dynamics (measured acceleration) is SPEC 1's Y."""
+    system = clx.systems.TwoLinkPlanar(theta=np.ones(5))  # its own theta is never read
+    q, dq, ddq = np.array([0.4, -1.1]), np.array([0.7, 0.2]), np.array([-0.3, 1.4])
+    W = clx.systems.theta_jacobian(system, lambda m: m.dynamics(jnp.asarray(q), jnp.asarray(dq), jnp.asarray(ddq)))
+    np.testing.assert_allclose(W, regressor(q, dq, ddq), rtol=1e-14, atol=1e-15)

@@ -363,3 +363,46 @@ def test_check_user_trajectory_accepts():
     assert isinstance(check_user_trajectory(ConcreteAmplitude, {"amplitude": 0.5}, SYSTEM), ConcreteAmplitude)
     assert isinstance(check_user_trajectory(WrongShapeTrajectory, {"extra": 0}, SYSTEM), WrongShapeTrajectory)
     assert check_user_trajectory(TRAJ, {}, SYSTEM) is TRAJ
+
+
+class LeakyGradientCL(AbstractEstimateStateLaw):
+    """A law whose own ``beta`` is a leakage gain, ``th' = gamma (Y_d^T r + k_theta cl(th)) - beta th``;
+    clx's filters run on ``filter_beta`` (``filter_gain``), so the two never share a name."""
+
+    alpha: jax.Array = eqx.field(converter=jnp.asarray, default=2.0)
+    kp: jax.Array = eqx.field(converter=jnp.asarray, default=20.0)
+    kr: jax.Array = eqx.field(converter=jnp.asarray, default=20.0)
+    gamma: jax.Array = eqx.field(converter=jnp.asarray, default=5.0)
+    k_theta: jax.Array = eqx.field(converter=jnp.asarray, default=1.0)
+    beta: jax.Array = eqx.field(converter=jnp.asarray, default=0.0)
+    filter_beta: jax.Array = eqx.field(converter=jnp.asarray, default=5.0)
+
+    uses_velocity: ClassVar[bool] = True
+
+    def filter_gain(self):
+        return self.filter_beta
+
+    def control(self, t, state, meas, des, filters, cl):
+        e = des.qd - meas.q
+        r = des.dqd - meas.dq + self.alpha * e
+        tau = des.Yd @ state + self.kp * e + self.kr * r
+        return tau, self.gamma * (des.Yd.T @ r + self.k_theta * cl(state)) - self.beta * state
+
+    def error_vector(self, state, q, dq, des, theta):
+        return jnp.concatenate([des.qd - q, theta - state])
+
+    def kappa(self, m1, m2, n, p):
+        return jnp.ones(())
+
+
+def test_a_laws_own_beta_is_apart_from_the_filter_gain():
+    """Without leakage the law is FSFB (kn1 = kn2 = 0) whose filter gain is ``filter_beta``: the
+    same run, filters and stack included; FSFB at the default beta is another run."""
+    law = check_user_controller(LeakyGradientCL, {"beta": 0.0, "filter_beta": 7.0}, SYSTEM, TRAJ)
+    kw = dict(q0=jnp.array([0.2, -0.1]), theta_hat0=jnp.zeros(5), t1=T1, n_save=N_SAVE, solver="tsit5")
+    own = clx.simulate(SYSTEM, law, TRAJ, STACK, **kw)
+    fsfb = clx.simulate(SYSTEM, clx.controllers.FSFB(beta=7.0), TRAJ, STACK, **kw)
+    for name in ("q", "theta_hat", "tau_f", "stack_Y", "stack_U"):
+        np.testing.assert_allclose(getattr(own, name), getattr(fsfb, name), rtol=1e-9, atol=1e-11, err_msg=name)
+    other = clx.simulate(SYSTEM, clx.controllers.FSFB(beta=5.0), TRAJ, STACK, **kw)
+    assert np.max(np.abs(np.asarray(other.tau_f) - np.asarray(own.tau_f))) > 1e-3

@@ -25,7 +25,7 @@ import numpy as np
 from ._controller import AbstractController, Measurement
 from .._misc import as_float_array, check_dim, check_gain, gain_apply, gain_matrix, is_concrete
 from ._paper_laws import AbstractGradientCL, _AbstractEstimateStateGradientCL, _inverse_range, _kappa
-from ..systems._system import AbstractSystem
+from ..systems._system import AbstractSystem, theta_jacobian
 from .._types import Array, JointVector, ParamVector, Regressor
 
 
@@ -156,13 +156,6 @@ class ICLState(eqx.Module):
     Z2: Regressor
 
 
-def _theta_jacobian(model: AbstractSystem, fn):
-    """The regressor ``W`` of a function linear in theta, ``W theta = fn(model with theta)``, by
-    ``jax.jacfwd`` in theta (evaluated at theta = 0: the model's own theta is never used)."""
-    th0 = jnp.zeros(jnp.shape(model.theta)[-1:], jnp.result_type(float))
-    return jax.jacfwd(lambda th: fn(eqx.tree_at(lambda s: s.theta, model, th)))(th0)
-
-
 def _check_model(ctrl):
     if ctrl.model is not None and not isinstance(ctrl.model, AbstractSystem):
         raise ValueError(f"{type(ctrl).__name__}.model must be an AbstractSystem, got {type(ctrl.model).__name__}")
@@ -242,7 +235,7 @@ class ICL(AbstractGradientCL):
             Mdot = jax.jvp(m.M, (q,), (dq,))[1]
             return -Mdot @ dq + m.C(q, dq) @ dq + m.G(q) + m.F(dq)
 
-        return _theta_jacobian(self.model, w1), _theta_jacobian(self.model, w2)
+        return theta_jacobian(self.model, w1), theta_jacobian(self.model, w2)
 
     def filtered_regressor(self, state: ICLState, q, dq) -> Regressor:
         """``Y_f = beta (W1(q, q') - Z1) + Z2``."""

@@ -186,7 +186,7 @@ def run_facts(system, controller, trajectory, stack: Stack, t1: float, *, q0=Non
     stack_size, stack_times, refresh_period, lambda_d, lambda_min, qd0, e0_max, z_bound, m1, m2,
     conditions, conditions_satisfied``."""
     t1 = float(t1)
-    consts = StackConstants.of(system, trajectory, stack, controller.beta)
+    consts = StackConstants.of(system, trajectory, stack, controller.filter_gain())
     if m1 is None or m2 is None:
         m1_sys, m2_sys = inertia_bounds(system)
         m1 = m1_sys if m1 is None else m1

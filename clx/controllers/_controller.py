@@ -65,6 +65,13 @@ class AbstractController(eqx.Module):
     def control(self, t, state, meas: Measurement, des: Desired, filters: Filters, cl: CLTerm):
         """Return ``(tau, d state / dt)``."""
 
+    def filter_gain(self) -> Array:
+        """The gain ``beta`` of clx's filters ``tau_f' = beta (tau - tau_f)``, ``Y_df' = beta (Y_d - Y_df)``
+        (and of the stack's offline ``Y_df(t_i)``). Default: the field ``beta``. A law whose own
+        ``beta`` means something else overrides this to return another field (e.g. ``filter_beta``),
+        so its gains and clx's settings do not share a name."""
+        return self.beta
+
     def record_value(self, meas: Measurement, des: Desired) -> Scalar:
         """Value stored with each stack entry (FSFB: ``rho_1(|x(t_i)|)``)."""
         return jnp.zeros((), meas.q.dtype)

@@ -29,7 +29,7 @@ def from_gain_conditions(cls, system, trajectory, stack: Stack, *, rho3_bar, rho
     base = cls(**gains)
     alphas = [float(np.min(np.asarray(getattr(base, a)))) for a in ("alpha1", "alpha2", "alpha3")]
     k_theta = float(base.k_theta)
-    consts = StackConstants.of(system, trajectory, stack, base.beta)
+    consts = StackConstants.of(system, trajectory, stack, base.filter_gain())
     lows = damping_lower_bounds(k_theta=k_theta, lambda_min=consts.lambda_min, alphas=alphas)
     kn2 = margin * lows["kn2"] if kn2 is None else kn2
     kn3 = margin * lows["kn3"] if kn3 is None else kn3

@@ -59,7 +59,7 @@ def closed_loop(t, s: ClosedLoopState, args, perturbation=None) -> tuple[ClosedL
         ddq = system.forward_dynamics(s.q, s.dq, tau)
     else:  # disturbance, Coulomb friction, parameter drift
         ddq = perturbation.forward_dynamics(t, system, s.q, s.dq, tau)
-    beta = controller.beta
+    beta = controller.filter_gain()
     ds = ClosedLoopState(q=s.dq, dq=ddq, tau_f=beta * (tau - s.tau_f), Y_df=beta * (des.Yd - s.Y_df), ctrl=d_ctrl)
     return ds, tau, des
 

@@ -157,8 +157,8 @@ def simulate(
     # Known before the run in every experiment (fixed beta, trajectory and instants): solved once,
     # outside this run's program (clx.filtered_desired_regressor).
     stack_Y = None
-    if filter_inputs_known(system, trajectory, controller.beta, stack.times):
-        stack_Y = stack_regressors(system, trajectory, stack, controller.beta, sched.num_windows)
+    if filter_inputs_known(system, trajectory, controller.filter_gain(), stack.times):
+        stack_Y = stack_regressors(system, trajectory, stack, controller.filter_gain(), sched.num_windows)
     with errors_as_nan():
         return _simulate(
             system,
@@ -226,7 +226,7 @@ def _simulate(
 ):
     n, p = system.n, system.p
     dtype = q0.dtype
-    Y = stack_regressors(system, trajectory, stack, controller.beta, sched.num_windows) if stack_Y is None else stack_Y
+    Y = stack_regressors(system, trajectory, stack, controller.filter_gain(), sched.num_windows) if stack_Y is None else stack_Y
     memory0 = StackMemory.empty(Y)
     ctrl0 = initial_controller_state(system, controller, trajectory, q0, dq0, theta_hat0, perturbation)
     state0 = ClosedLoopState(

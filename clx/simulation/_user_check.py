@@ -305,13 +305,14 @@ def _trace_controller(ctrl: AbstractController, system, trajectory, m1, m2, sour
     if jnp.shape(kappa) != ():
         raise UserCodeError(source, f"kappa returns shape {jnp.shape(kappa)}, expected a scalar")
     try:
-        fits = jnp.broadcast_shapes(jnp.shape(ctrl.beta), (n,)) == (n,) and jnp.broadcast_shapes(
-            jnp.shape(ctrl.beta), (n, p)) == (n, p)
+        beta = ctrl.filter_gain()
+        fits = jnp.broadcast_shapes(jnp.shape(beta), (n,)) == (n,) and jnp.broadcast_shapes(
+            jnp.shape(beta), (n, p)) == (n, p)
     except ValueError:
         fits = False
     if not fits:
         raise UserCodeError(
-            source, f"{name}.beta has shape {jnp.shape(ctrl.beta)}; the filters tau_f' = beta (tau - tau_f) and "
+            source, f"{name}.filter_gain() has shape {jnp.shape(beta)}; the filters tau_f' = beta (tau - tau_f) and "
             f"Y_df' = beta (Y_d - Y_df) need a scalar"
         )
     if jnp.shape(ctrl.k_theta) != ():

@@ -8,5 +8,5 @@ from ._arms import (
 )
 from ._lagrangian import AbstractLagrangianSystem as AbstractLagrangianSystem
 from ._lagrangian_system import LagrangianSystem as LagrangianSystem
-from ._system import AbstractSystem as AbstractSystem, inertia_bounds as inertia_bounds
+from ._system import AbstractSystem as AbstractSystem, inertia_bounds as inertia_bounds, theta_jacobian as theta_jacobian
 from ._check import check as check

@@ -66,6 +66,16 @@ class AbstractSystem(eqx.Module):
         return jnp.tile(jnp.array([-jnp.pi, jnp.pi]), (self.n, 1))
 
 
+def theta_jacobian(system: AbstractSystem, fn) -> Array:
+    """The regressor ``W`` of a function linear in theta, ``W theta = fn(system with theta)``, by
+    ``jax.jacfwd`` in theta at theta = 0 (the system's own theta is never read, so a law may call
+    it on the model it holds). ``fn`` takes the system and returns a vector, e.g. the
+    measured-acceleration regressor ``theta_jacobian(model, lambda m: m.dynamics(q, dq, ddq))``
+    or ``lambda m: m.M(q) @ dq``."""
+    th0 = jnp.zeros(jnp.shape(system.theta)[-1:], jnp.result_type(float))
+    return jax.jacfwd(lambda th: fn(eqx.tree_at(lambda s: s.theta, system, th)))(th0)
+
+
 def _joint_samples(system: AbstractSystem, num: int, seed: int) -> np.ndarray:
     lo, hi = np.asarray(system.joint_range()).T
     n = system.n
