@@ -60,6 +60,8 @@ EXPERIMENTS = {
     "baseline_no_cl": ("baseline_no_cl.yaml", "batch", dict(experiment="baseline", label="no CL (k_theta = 0)")),
     "baseline_slotine_li": ("baseline_slotine_li.yaml", "batch", dict(experiment="baseline", label="Slotine-Li")),
     "baseline_icl": ("baseline_icl.yaml", "batch", dict(experiment="baseline", label="integral-CL stack (Y_f)")),
+    "baseline_accel_cl": ("baseline_accel_cl.yaml", "batch",
+                          dict(experiment="baseline", label="acceleration CL, singular-value-max selection")),
     "baseline_refreshed": ("baseline_refreshed.yaml", "batch",
                            dict(experiment="baseline", label="refreshed stack (5 s)", variable="refresh")),
     "stack_early": ("exp_stack_early.yaml", "batch",
@@ -85,8 +87,8 @@ for _inp, _level in ROBUST_INPUTS.items():  # 6. robustness: one input's level g
     for _law, _label in ROBUST_LAWS.items():
         EXPERIMENTS[f"robust_{_inp}_{_law}"] = (f"exp_robust_{_inp}_{_law}.yaml", "robust",
                                                dict(experiment="robustness", variable=_level, label=_label))
-SAME_BATCH = ("thm1", "baseline_no_cl", "baseline_slotine_li", "baseline_icl", "baseline_refreshed", "stack_early",
-              "stack_late", "stack_spread")
+SAME_BATCH = ("thm1", "baseline_no_cl", "baseline_slotine_li", "baseline_icl", "baseline_accel_cl", "baseline_refreshed",
+              "stack_early", "stack_late", "stack_spread")
 
 # samples per batch (per grid point for sweeps); None: the config's own n_samples
 SCALES = {

@@ -1,4 +1,4 @@
-"""Shared test helpers: property checks for any system, augmented closed-loop integration."""
+"""Shared test helpers: property checks for any system, augmented closed-loop integration, config refusals."""
 
 import diffrax
 import jax
@@ -144,3 +144,15 @@ def count_while_loops(jaxpr) -> int:
                 if isinstance(sub, (jax.extend.core.Jaxpr, jax.extend.core.ClosedJaxpr)):
                     count += count_while_loops(sub)
     return count
+
+
+def assert_refused(config, path, fragments):
+    """``load_config(config)`` refuses with a problem at ``path`` whose message holds every fragment."""
+    import pytest
+
+    with pytest.raises(clx.ConfigError) as info:
+        clx.load_config(config)
+    found = dict(info.value.problems)
+    assert path in found, found
+    for fragment in fragments:
+        assert fragment in found[path], found[path]

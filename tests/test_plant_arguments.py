@@ -5,7 +5,8 @@ import textwrap
 import numpy as np
 import pytest
 
-from clx.experiments import ConfigError, load_config, make_plan
+from clx.experiments import load_config, make_plan
+from helpers import assert_refused
 
 FACTORY = '''
 import clx
@@ -100,9 +101,4 @@ def test_the_drawn_plant_is_the_one_that_runs(tmp_path):
 def test_bad_drawn_arguments_are_refused_by_key_path(tmp_path, system, sampling, path, fragments):
     cfg = config(tmp_path, **system)
     cfg["sampling"].update(sampling)
-    with pytest.raises(ConfigError) as info:
-        load_config(cfg)
-    found = dict(info.value.problems)
-    assert path in found, found
-    for fragment in fragments:
-        assert fragment in found[path]
+    assert_refused(cfg, path, fragments)

@@ -168,6 +168,18 @@ class _ProbeBase(clx.controllers.AbstractController):
             return jnp.sum(des.dYd)
         return jnp.zeros((), meas.q.dtype)
 
+    def record(self, state, event):
+        if self.defect == "record_reads_accel":
+            return clx.stacks.StackEntry(Y=2.0 * event.Y_measured, U=event.tau, rho=jnp.zeros(()))
+        if self.defect == "record_shape":
+            return clx.stacks.StackEntry(Y=None, U=jnp.zeros(3), rho=jnp.zeros(()))
+        if self.defect == "record_type":
+            return event.tau
+        return super().record(state, event)
+
+    def after_record(self, state, event, recorded):
+        return (state, state) if self.defect == "after_record_structure" else state
+
     def error_vector(self, state, q, dq, des, theta):
         return jnp.concatenate([des.qd - q, theta - state])
 
@@ -240,7 +252,11 @@ class NotALaw(eqx.Module):
         (OutputFeedbackProbe, {"defect": "reads_dq"}, {}, r"control reads Measurement\.dq, but the law has uses_velocity = False"),
         (OutputFeedbackProbe, {"defect": "record_reads_dq"}, {}, r"record_value reads Measurement\.dq"),
         (FullStateProbe, {"defect": "record_reads_dyd"}, {}, r"record_value reads Desired\.dYd, which it is never given"),
-        (FullStateProbe, {"beta": [5.0, 5.0]}, {}, r"beta has shape \(2,\); the filters .* need a scalar"),
+        (FullStateProbe, {"beta": [5.0, 5.0]}, {}, r"filter_gain\(\) has shape \(2,\); the filters .* need a scalar"),
+        (FullStateProbe, {"defect": "record_reads_accel"}, {}, r"record reads RecordEvent\.ddq or Y_measured, but the law has uses_acceleration = False"),
+        (FullStateProbe, {"defect": "record_shape"}, {}, r"record returns StackEntry\.U of shape \(3,\), expected \(2,\)"),
+        (FullStateProbe, {"defect": "record_type"}, {}, r"record returns ArrayImpl|record returns .*expected clx\.stacks\.StackEntry"),
+        (FullStateProbe, {"defect": "after_record_structure"}, {}, r"after_record returns .* does not match the state from init"),
         (ConcreteOnlyProbe, {"gain": 1.0}, {"sampled": ["gain"]}, r"with \['gain'\] traced, as when they are sampled or swept"),
         (FullStateProbe, {"gain": 1.0}, {"sampled": ["kp"]}, r"sampled gain\(s\) \['kp'\] are not among the gains given"),
     ],

@@ -1,12 +1,13 @@
 """Adaptive controllers: the paper's three laws and the baselines of SPEC section 6."""
 
-from ._baselines import ICL as ICL, ICLState as ICLState, NoCL as NoCL, SlotineLi as SlotineLi
+from ._baselines import ICL as ICL, AccelCL as AccelCL, ICLState as ICLState, NoCL as NoCL, SlotineLi as SlotineLi
 
 from ._controller import (
     AbstractController as AbstractController,
     Desired as Desired,
     Filters as Filters,
     Measurement as Measurement,
+    RecordEvent as RecordEvent,
 )
 from ._gains import (
     StackConstants as StackConstants,

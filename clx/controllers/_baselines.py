@@ -1,6 +1,6 @@
 """Baseline controllers a user compares the paper's laws against (SPEC section 6).
 
-All three are full-state laws (they are given ``q`` and ``q'``); none is the subject of a
+All four are full-state laws (they are given ``q`` and ``q'``); none is the subject of a
 theorem of the paper, so ``theorem = None``. Their ``kappa`` is a reference value only: the
 constant of the same quadratic Lyapunov bound with their own gains.
 
@@ -10,6 +10,8 @@ constant of the same quadratic Lyapunov bound with their own gains.
 - ``ICL`` (``icl``): concurrent learning whose stack holds the actual-state filtered regressor
   ``Y_f(t_i)`` built online from measured ``q, q'`` (integral CL, Parikh, Kamalapurkar and
   Dixon 2019), with the FSFB torque and gradient term.
+- ``AccelCL`` (``accel_cl``): concurrent learning from the measured acceleration and the raw
+  torque (Chowdhary and Johnson 2011), for a stack with an online recording policy.
 
 The refreshed stack of section 3 is a stack option (``clx.Stack(..., refresh=clx.Refresh(T))``),
 not a controller.
@@ -22,9 +24,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._controller import AbstractController, Measurement
+from ._controller import AbstractController, Measurement, RecordEvent, without_rate
 from .._misc import as_float_array, check_dim, check_gain, gain_apply, gain_matrix, is_concrete
 from ._paper_laws import AbstractGradientCL, _AbstractEstimateStateGradientCL, _inverse_range, _kappa
+from ..stacks._policy import StackEntry
 from ..systems._system import AbstractSystem, theta_jacobian
 from .._types import Array, JointVector, ParamVector, Regressor
 
@@ -262,3 +265,37 @@ class ICL(AbstractGradientCL):
 
     def error_vector(self, state, q, dq, des, theta):
         return self._error_vector(state.theta_hat, q, dq, des, theta)
+
+
+class AccelCL(_AbstractEstimateStateGradientCL):
+    """Acceleration-based concurrent learning (Chowdhary and Johnson 2011's setting: the
+    acceleration is measured), on the FSFB torque and gradient term::
+
+        tau = Y_d th + K_p e + K_r r + v_r;   th' = Gamma [Y_d^T r + k_theta sum Y_i^T (U_i - Y_i th)]
+        Y_i = Y(q, q', q'')(t_i),   U_i = tau(t_i)   (measured acceleration, raw torque)
+
+    so every entry satisfies ``U_i = Y_i theta`` exactly, and the CL term has no floor. Which
+    instants are kept is the stack's recording policy: run it with
+    ``clx.Stack(times=<candidates>, policy=clx.stacks.SingularValueMax(), capacity=N)``
+    (``configs/baseline_accel_cl.yaml``). With the fixed stack it records at the fixed instants.
+    """
+
+    alpha: Array = eqx.field(converter=as_float_array, default=2.0)
+    kp: Array = eqx.field(converter=as_float_array, default=20.0)
+    kr: Array = eqx.field(converter=as_float_array, default=20.0)
+    gamma: Array = eqx.field(converter=as_float_array, default=5.0)
+    k_theta: Array = eqx.field(converter=as_float_array, default=1.0)
+    beta: Array = eqx.field(converter=as_float_array, default=5.0)
+    kn1: Array = eqx.field(converter=as_float_array, default=0.0)
+    kn2: Array = eqx.field(converter=as_float_array, default=0.0)
+    rho1: Array = eqx.field(converter=as_float_array, default=(1.0, 1.0))
+    rho2: Array = eqx.field(converter=as_float_array, default=(1.0, 1.0))
+
+    uses_acceleration: ClassVar[bool] = True
+    theorem: ClassVar[str | None] = None
+
+    def cl_gain(self, state):
+        return gain_matrix(self.gamma, state.shape[-1])
+
+    def record(self, state, event: RecordEvent) -> StackEntry:
+        return StackEntry(Y=event.Y_measured, U=event.tau, rho=self.record_value(event.meas, without_rate(event.des)))

@@ -12,7 +12,8 @@ from typing import ClassVar
 import equinox as eqx
 import jax.numpy as jnp
 
-from ..stacks._stack import CLTerm
+from ..stacks._policy import StackEntry
+from ..stacks._stack import CLTerm, StackMemory
 from .._types import Array, JointVector, ParamVector, Regressor, Scalar
 
 
@@ -33,11 +34,34 @@ class Desired(eqx.Module):
     dYd: Regressor | None
 
 
+def without_rate(des: Desired) -> Desired:
+    """``des`` without ``dYd`` (what ``record_value`` is given)."""
+    return eqx.tree_at(lambda d: d.dYd, des, None, is_leaf=lambda x: x is None)
+
+
 class Filters(eqx.Module):
     """Filtered torque ``tau_f`` and filtered desired regressor ``Y_df`` (both known to the controller)."""
 
     tau_f: JointVector
     Y_df: Regressor
+
+
+class RecordEvent(eqx.Module):
+    """What a law sees at a stack instant ``t`` (``AbstractController.record``, ``after_record``):
+    the measurement it is allowed (``dq`` is ``None`` for output feedback), the desired signals
+    (with ``dYd`` when the law needs it), the raw torque ``tau`` at ``t`` and the filters, the
+    measured acceleration ``ddq`` and its regressor ``Y_measured = Y(q, dq, ddq)`` (only for a
+    law with ``uses_acceleration = True``, else ``None``), and the stack as it is before this
+    instant (``StackMemory``)."""
+
+    t: Scalar
+    meas: Measurement
+    des: Desired
+    tau: JointVector
+    filters: Filters
+    ddq: JointVector | None
+    Y_measured: Regressor | None
+    memory: StackMemory
 
 
 class AbstractController(eqx.Module):
@@ -53,6 +77,7 @@ class AbstractController(eqx.Module):
 
     uses_velocity: ClassVar[bool]
     needs_regressor_rate: ClassVar[bool] = False
+    uses_acceleration: ClassVar[bool] = False  # RecordEvent.ddq / Y_measured given at stack instants
     theorem: ClassVar[str | None] = None
 
     @abc.abstractmethod
@@ -80,6 +105,21 @@ class AbstractController(eqx.Module):
         """Regressor stored with each stack entry; ``None``: the offline desired-state ``Y_df(t_i)``.
         ``meas`` is what the controller measures at ``t_i`` (integral-CL baseline: ``Y_f(t_i)``)."""
         return None
+
+    def record(self, state, event: RecordEvent) -> StackEntry:
+        """The candidate entry at a stack instant (the recording policy decides whether it is
+        kept). Default: ``record_regressor``'s regressor (``None``: the stack's own, see
+        ``clx.simulate``), ``U = tau_f(t)`` and ``record_value`` (given ``des`` without ``dYd``)."""
+        return StackEntry(
+            Y=self.record_regressor(state, event.filters, event.meas),
+            U=event.filters.tau_f,
+            rho=self.record_value(event.meas, without_rate(event.des)),
+        )
+
+    def after_record(self, state, event: RecordEvent, recorded):
+        """The law's state after a stack instant (``recorded``: whether the policy kept the
+        candidate); a law may reset or jump its own state here. Default: unchanged."""
+        return state
 
     @abc.abstractmethod
     def error_vector(self, state, q: JointVector, dq: JointVector, des: Desired, theta: ParamVector) -> Array:

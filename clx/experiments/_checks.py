@@ -169,7 +169,9 @@ def check_semantics(config: ExperimentConfig) -> list[tuple[str, str]]:
     try:
         config.build_stack()
     except (TypeError, ValueError) as err:
-        problems.append(("stack.refresh.period" if config.stack.refresh is not None else "stack", _err_text(err)))
+        path = ("stack.capacity" if "capacity" in str(err) else "stack.policy" if "online policy" in str(err)
+                else "stack.refresh.period" if config.stack.refresh else "stack")
+        problems.append((path, _err_text(err)))
     if times[0] >= config.t1:
         problems.append(("stack.times", f"no recording instant before t1={config.t1} (the first is {times[0]})"))
     else:

@@ -83,7 +83,11 @@ def measure_sample(plan: Plan, inputs: dict) -> dict:
     corrected = corrected_metrics(plan, sol, system.theta, kappa)
     lo, hi = cfg.output.hist_range
     series = jnp.stack([e_norm, th_norm, sol.y_norm])  # (signal, time), in SIGNALS order
+    chosen = {}
+    if plan.stack.online:  # the instants the policy kept, per slot (NaN: empty), and how many
+        chosen = dict(stack_count=jnp.sum(sol.stack_recorded[0]), stack_times=sol.stack_times[0])
     return dict(
+        **chosen,
         status=sol.status,
         success=success,
         t_end=sol.t_end,
@@ -124,7 +128,10 @@ def corrected_metrics(plan: Plan, sol, theta, kappa) -> dict:
     theta_star = stack_fixed_point(sol.stack_Y, sol.stack_U, sol.stack_recorded)
     y_star = shifted_error_norm(sol.y_norm, sol.theta_tilde, sol.theta_hat, theta_star)
     period = None if plan.stack.refresh is None else float(plan.stack.refresh.period)
-    t_complete = stack_completion_time(jnp.asarray(plan.stack.times), sol.stack_recorded, period)
+    if plan.stack.online:  # the stack's content is final at its last recording
+        t_complete = jnp.max(jnp.where(sol.stack_recorded[0], sol.stack_times[0], 0.0))
+    else:
+        t_complete = stack_completion_time(jnp.asarray(plan.stack.times), sol.stack_recorded, period)
     out = corrected_claim_metrics(sol.ts, sol.theta_hat, y_star, sol.stack_Y, sol.stack_U, sol.stack_recorded,
                                   theta, kappa, t_complete, sol.status)
     out.pop("floor_final")  # = theta_tilde_final
@@ -207,6 +214,10 @@ def measure_chunk(plan: Plan, c: int, fn) -> ChunkResult:
     for name in FLOAT_COLUMNS + INITIAL_COLUMNS:
         cols[name] = np.asarray(out[name], np.float64)[v]
     cols["num_steps"] = np.asarray(out["num_steps"], np.int64)[v]
+    if "stack_count" in out:
+        cols["stack_count"] = np.asarray(out["stack_count"], np.int64)[v]
+        for k, column in enumerate(np.asarray(out["stack_times"], np.float64)[v].T):
+            cols[f"stack_t_{k}"] = column
     cols.update({k: val[v] for k, val in plan.input_columns(inputs).items()})
     cols["m1"], cols["m2"] = inputs["m1"][v], inputs["m2"][v]
 

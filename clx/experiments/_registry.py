@@ -11,7 +11,7 @@ import sys
 from collections.abc import Mapping
 
 from ..systems._arms import ThreeLinkPlanar, TwoLinkPlanar, TwoLinkVertical
-from ..controllers._baselines import ICL, NoCL, SlotineLi
+from ..controllers._baselines import ICL, AccelCL, NoCL, SlotineLi
 from ..controllers._controller import AbstractController
 from ..controllers._paper_laws import FSFB, OFBComposite, OFBGradient
 from ..systems._system import AbstractSystem
@@ -33,6 +33,7 @@ CONTROLLERS: dict[str, type[AbstractController]] = {
     "no_cl": NoCL,
     "slotine_li": SlotineLi,
     "icl": ICL,
+    "accel_cl": AccelCL,  # measured acceleration and raw torque; with an online recording policy
 }
 # Default desired trajectory (name, keyword arguments) of each system; it must satisfy Assumption 1.
 DEFAULT_TRAJECTORY: dict[str, tuple[str, dict]] = {

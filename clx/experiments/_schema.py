@@ -29,7 +29,11 @@ Schema (defaults in brackets)::
                 ``module``, ``name`` is the user's class / factory in that file (see
                 ``user_sections.py``; a Python object can take its place: ``load_config(...,
                 controller=MyLaw)``)
-    stack:      {times: [t1, ..., tN] | {linspace: [start, stop, N]}, refresh: null | {period: T}}
+    stack:      {times: [t1, ..., tN] | {linspace: [start, stop, N]}, refresh: null | {period: T},
+                 policy: null | {name: fixed_instants | singular_value_max | threshold_novelty | sliding_window,
+                 <its parameters>}, capacity: null | int >= 1}   with an online policy, times are the
+                 candidate instants and capacity the stack's slots (clx.stacks' policies; the summary
+                 gets stack_count and stack_t_<slot>)
     sampling:   q0 [0.0], theta ["nominal"], theta_hat0 [0.0], dq0 [0.0],
                 violate_assumption1: bool [false]  (needed to give a non-zero dq0),
                 q0_relative_to_desired: bool [false]  (q(0) = q_d(0) + the q0 draw; the q0_* columns
@@ -197,7 +201,8 @@ class ExperimentConfig(Strict):
 
     def build_stack(self):
         refresh = None if self.stack.refresh is None else Refresh(period=self.stack.refresh.period)
-        return Stack(times=self.stack.time_values(), refresh=refresh)
+        return Stack(times=self.stack.time_values(), refresh=refresh, policy=self.stack.build_policy(),
+                     capacity=self.stack.capacity)
 
     def fixed_gains(self) -> dict[str, np.ndarray]:
         return {k: v.params[0] for k, v in self.controller.gains.items() if v.kind == "fixed"}
@@ -240,6 +245,9 @@ class ExperimentConfig(Strict):
         for key in ("lockstep", "dt0"):  # at their defaults: configs from before the options keep their hash
             if not d["solver"].get(key):
                 d["solver"].pop(key, None)
+        for key in ("policy", "capacity"):  # absent: the fixed stack, and its fingerprint from before the options
+            if d["stack"].get(key) is None:
+                d["stack"].pop(key, None)
         if not d["sampling"].get("q0_relative_to_desired"):
             d["sampling"].pop("q0_relative_to_desired", None)
         return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]

@@ -4,12 +4,14 @@ unknown keys. ``schema.py`` assembles them into ``ExperimentConfig`` and documen
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Annotated, Any, Literal
 
 import numpy as np
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, PlainSerializer, ValidationInfo
 
 from ..simulation._solver_choice import SOLVERS
+from ..stacks._policy import FixedInstants, SingularValueMax, SlidingWindow, ThresholdNovelty
 from ..stats._confidence import chernoff_sample_size
 from ._sampled import Sampled, SampledGain, SampledInput, SampledParam, as_array, as_number, parse_sampled
 
@@ -85,11 +87,44 @@ def _parse_times(raw):
     return value
 
 
+POLICIES = {"fixed_instants": FixedInstants, "singular_value_max": SingularValueMax,
+            "threshold_novelty": ThresholdNovelty, "sliding_window": SlidingWindow}
+
+
+def _parse_policy(raw):
+    """``{name: <policy>, <its parameters>}``; the parameters are the policy's fields."""
+    if raw is None:
+        return raw
+    if not isinstance(raw, dict) or "name" not in raw:
+        raise ValueError(f"got {raw!r}; allowed: {{name: {' | '.join(POLICIES)}, <its parameters>}}")
+    name = raw["name"]
+    if name not in POLICIES:
+        raise ValueError(f"unknown policy {name!r}; allowed: {', '.join(POLICIES)}")
+    fields = [f.name for f in dataclasses.fields(POLICIES[name])]
+    params = {k: v for k, v in raw.items() if k != "name"}
+    for key, value in params.items():
+        if key not in fields:
+            raise ValueError(f"unknown parameter {key!r} of {name}; allowed: {', '.join(fields) or 'none'}")
+        number = as_number(value, f"{name}.{key}")
+        if not number >= 0:
+            raise ValueError(f"{name}.{key} must be >= 0, got {value!r}")
+    return {"name": name, **{k: as_number(v, k) for k, v in params.items()}}
+
+
 class StackConfig(Strict):
     times: Annotated[Any, BeforeValidator(_parse_times)] = Field(
         default_factory=lambda: LinspaceTimes(linspace=(0.5, 5.0, 20))
     )
     refresh: RefreshConfig | None = None
+    policy: Annotated[Any, BeforeValidator(_parse_policy)] = Field(
+        None, description="a recording policy: times are then its candidate instants (clx.stacks)")
+    capacity: int | None = Field(None, ge=1, description="slots of a stack with an online policy")
+
+    def build_policy(self):
+        if self.policy is None:
+            return None
+        params = {k: v for k, v in self.policy.items() if k != "name"}
+        return POLICIES[self.policy["name"]](**params)
 
     def time_values(self) -> np.ndarray:
         if isinstance(self.times, LinspaceTimes):

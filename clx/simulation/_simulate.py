@@ -12,11 +12,12 @@ import jax.tree_util as jtu
 import numpy as np
 
 from ._closed_loop import ClosedLoopState, closed_loop, closed_loop_vector_field, desired, initial_controller_state, measure
-from ..controllers._controller import AbstractController, Filters
+from ..controllers._controller import AbstractController, Filters, RecordEvent
 from ..solvers._lockstep import SegmentResult, lockstep_segment
 from .._misc import errors_as_nan, is_concrete
 from ._solver_choice import resolve_solver
 from ..solvers._stepsize import GuardedConstantStep, GuardedController, diverged, fixed_step, rms_norm
+from ..stacks._policy import StackEntry
 from ..stacks._stack import (
     CLTerm, Schedule, Stack, StackMemory, filter_inputs_known, lambda_min, schedule, segments, stack_regressors,
 )
@@ -62,6 +63,7 @@ class Solution(eqx.Module):
     assumption1: Bool[Array, ""]
     state: ClosedLoopState | None  # the full ODE state at ts (when save_state=True)
     final_state: ClosedLoopState
+    stack_times: Float[Array, "W N"] | None = None  # each entry's instant, for a stack with an online policy
 
 
 def _status_of(code: Int[Array, "*b"], crossed: Bool[Array, "*b"]) -> Int[Array, "*b"]:
@@ -157,7 +159,7 @@ def simulate(
     # Known before the run in every experiment (fixed beta, trajectory and instants): solved once,
     # outside this run's program (clx.filtered_desired_regressor).
     stack_Y = None
-    if filter_inputs_known(system, trajectory, controller.filter_gain(), stack.times):
+    if not stack.online and filter_inputs_known(system, trajectory, controller.filter_gain(), stack.times):
         stack_Y = stack_regressors(system, trajectory, stack, controller.filter_gain(), sched.num_windows)
     with errors_as_nan():
         return _simulate(
@@ -226,8 +228,17 @@ def _simulate(
 ):
     n, p = system.n, system.p
     dtype = q0.dtype
-    Y = stack_regressors(system, trajectory, stack, controller.filter_gain(), sched.num_windows) if stack_Y is None else stack_Y
-    memory0 = StackMemory.empty(Y)
+    if stack.online:  # the policy's slots, empty; no offline regressors (its entries are the run's own)
+        Y = jnp.zeros((1, stack.slots, n, p), dtype)
+    elif stack_Y is None:
+        Y = stack_regressors(system, trajectory, stack, controller.filter_gain(), sched.num_windows)
+    else:
+        Y = stack_Y
+    memory0 = StackMemory.empty(Y, with_times=stack.online)
+    policy = stack.recording_policy
+    # A run's own Y_df(t_i) where the law names no regressor: online (no offline entry exists) and
+    # on constant steps (a discrete-time loop stores its own filter).
+    own_filter = stack.online
     ctrl0 = initial_controller_state(system, controller, trajectory, q0, dq0, theta_hat0, perturbation)
     state0 = ClosedLoopState(
         q=q0, dq=dq0, tau_f=jnp.zeros((n,), dtype), Y_df=jnp.zeros((n, p), dtype), ctrl=ctrl0
@@ -287,7 +298,7 @@ def _simulate(
                                  lambda run_args: eqx.combine(run_args, static_args))
 
     def segment(carry, x):
-        state, memory, status, t_end, steps, dt = carry
+        state, memory, policy_state, status, t_end, steps, dt = carry
         ta, tb, kind, window, slot = x
         alive = status == Status.OK
         args = loop_args(memory)
@@ -301,23 +312,27 @@ def _simulate(
         steps = steps + jnp.where(alive, seg_steps, 0)
         status = jnp.where(alive, _status_of(sol.result, sol.crossed), status)
         out = outputs(t_end, state, args)
-        # Record U_i = tau_f(t_i): the segment ends exactly at t_i.
-        des = desired(system, trajectory, tb, False)
-        meas = measure(controller, state.q, state.dq, tb, perturbation)
-        Y_i = controller.record_regressor(state.ctrl, Filters(state.tau_f, state.Y_df), meas)
-        if Y_i is None and constant_steps:  # a discrete-time loop stores its own filter's Y_df(t_i)
-            Y_i = state.Y_df
-        recorded = memory.record(window, slot, state.tau_f, controller.record_value(meas, des), Y_i)
-        memory = _where((status == Status.OK) & (kind == 0), recorded, memory)
-        return (state, memory, status, t_end, steps, dt), out
+        # A stack instant: the segment ends exactly at t_i; the law forms the candidate, the policy decides.
+        event = record_event(system, controller, trajectory, tb, state, out["tau"], memory, args, perturbation)
+        entry = controller.record(state.ctrl, event)
+        if entry.Y is None and (own_filter or constant_steps):
+            entry = StackEntry(Y=state.Y_df, U=entry.U, rho=entry.rho)
+        recorded, new_policy_state, kept = policy.update(memory, policy_state, entry, tb, window, slot)
+        ctrl = controller.after_record(state.ctrl, event, kept)
+        at_instant = (status == Status.OK) & (kind == 0)
+        memory = _where(at_instant, recorded, memory)
+        policy_state = _where(at_instant, new_policy_state, policy_state)
+        if ctrl is not state.ctrl:  # the law changes its own state at a stack instant
+            state = eqx.tree_at(lambda s: s.ctrl, state, _where(at_instant, ctrl, state.ctrl))
+        return (state, memory, policy_state, status, t_end, steps, dt), out
 
     dt_init = jnp.asarray(1e-4 * t1 if dt0 is None else dt0, dtype)
     # A run that starts beyond the bound is diverged at t = 0 (later states are checked by the
     # step-size controller after every accepted step).
     status0 = jnp.where(diverged(state0, divergence_bound), Status.DIVERGED, Status.OK).astype(jnp.int32)
-    carry0 = (state0, memory0, status0, jnp.zeros((), dtype), jnp.zeros((), jnp.int32), dt_init)
+    carry0 = (state0, memory0, policy.init(memory0), status0, jnp.zeros((), dtype), jnp.zeros((), jnp.int32), dt_init)
     carry0 = _depending_on((system, controller, trajectory, perturbation, q0, dq0, theta_hat0, ts, Y), carry0)
-    (state, memory, status, t_end, steps, _), outs = jax.lax.scan(segment, carry0, xs)
+    (state, memory, _, status, t_end, steps, _), outs = jax.lax.scan(segment, carry0, xs)
     saved = jtu.tree_map(lambda a: a[save_segment], outs)
     after_end = ts > t_end
     saved = jtu.tree_map(
@@ -344,4 +359,18 @@ def _simulate(
         assumption1=jnp.all(dq0 == 0),
         state=saved.get("state"),
         final_state=state,
+        stack_times=memory.times,
     )
+
+
+def record_event(system, controller, trajectory, t, state: ClosedLoopState, tau, memory, args, perturbation) -> RecordEvent:
+    """What the law sees at stack instant ``t`` (``clx.controllers.RecordEvent``); the measured
+    acceleration only for a law that declares ``uses_acceleration``."""
+    des = desired(system, trajectory, t, controller.needs_regressor_rate)
+    meas = measure(controller, state.q, state.dq, t, perturbation)
+    ddq = Y_measured = None
+    if controller.uses_acceleration:
+        ddq = closed_loop(t, state, args[:4], perturbation)[0].dq
+        Y_measured = system.regressor(state.q, state.dq, ddq)
+    return RecordEvent(t=jnp.asarray(t, state.q.dtype), meas=meas, des=des, tau=tau,
+                       filters=Filters(state.tau_f, state.Y_df), ddq=ddq, Y_measured=Y_measured, memory=memory)

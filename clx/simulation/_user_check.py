@@ -13,13 +13,15 @@ names the method and the problem.
 import inspect
 from collections.abc import Callable, Iterable, Mapping
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import jax.tree_util as jtu
 
-from ..controllers._controller import AbstractController, Desired, Filters, Measurement
+from ..controllers._controller import AbstractController, Desired, Filters, Measurement, RecordEvent
+from ..stacks._policy import StackEntry
 from ._closed_loop import desired
-from ..stacks._stack import CLTerm
+from ..stacks._stack import CLTerm, StackMemory
 from ..systems._system import AbstractSystem
 from ..trajectories._trajectory import AbstractTrajectory
 
@@ -217,6 +219,41 @@ def check_user_controller(
     return controller
 
 
+def _trace_recording(ctrl, state, source, meas, meas_dq, des, filters, n, p, reads_dq) -> None:
+    """``record`` and ``after_record`` at a stack instant, with the event the simulation forms."""
+    dtype = filters.tau_f.dtype
+    accel = ctrl.uses_acceleration
+    memory = StackMemory.empty(jnp.zeros((1, 2, n, p), dtype), with_times=True)
+
+    def event(m):
+        return RecordEvent(t=jnp.zeros((), dtype), meas=m, des=des, tau=filters.tau_f, filters=filters,
+                           ddq=filters.tau_f if accel else None, Y_measured=filters.Y_df if accel else None,
+                           memory=memory)
+
+    retry = [(reads_dq, lambda: ctrl.record(state, event(meas_dq)))] if meas.dq is None else []
+    if not accel:
+        retry.append(("reads RecordEvent.ddq or Y_measured, but the law has uses_acceleration = False (then both are "
+                      "None). Set uses_acceleration = True to be given the measured acceleration",
+                      lambda: ctrl.record(state, eqx.tree_at(lambda e: (e.ddq, e.Y_measured), event(meas),
+                                                             (filters.tau_f, filters.Y_df),
+                                                             is_leaf=lambda x: x is None))))
+    entry = _call(source, "record", lambda: ctrl.record(state, event(meas)), *retry)
+    if not isinstance(entry, StackEntry):
+        raise UserCodeError(source, f"record returns {type(entry).__name__}, expected clx.stacks.StackEntry(Y, U, rho)")
+    shapes = dict(Y=(n, p), U=(n,), rho=())
+    for field, shape in shapes.items():
+        value = getattr(entry, field)
+        if not (value is None and field == "Y") and _shape(value) != shape:
+            raise UserCodeError(source, f"record returns StackEntry.{field} of shape {_shape(value)}, expected {shape}"
+                                        + (" or None" if field == "Y" else ""))
+    after = _call(source, "after_record", lambda: ctrl.after_record(state, event(meas), jnp.bool_(True)))
+    if jtu.tree_structure(after) != jtu.tree_structure(state) or jtu.tree_leaves(
+        jtu.tree_map(_shape, after)
+    ) != jtu.tree_leaves(jtu.tree_map(_shape, state)):
+        raise UserCodeError(source, f"after_record returns {_describe_tree(after)}, which does not match the state "
+                                    f"from init {_describe_tree(state)}")
+
+
 def _trace_controller(ctrl: AbstractController, system, trajectory, m1, m2, source: str) -> None:
     n, p = system.n, system.p
     dtype = jnp.result_type(float)
@@ -293,6 +330,7 @@ def _trace_controller(ctrl: AbstractController, system, trajectory, m1, m2, sour
     )
     if Y_i is not None and _shape(Y_i) != (n, p):
         raise UserCodeError(source, f"record_regressor returns shape {_shape(Y_i)}, expected None or ({n}, {p})")
+    _trace_recording(ctrl, state, source, meas, meas_dq, des, filters, n, p, reads_dq)
     err_vec = _call(source, "error_vector", lambda: ctrl.error_vector(state, q, dq, des, system.theta))
     if len(_shape(err_vec) or ()) != 1:
         raise UserCodeError(source, f"error_vector returns shape {_shape(err_vec)}, expected a vector")

@@ -1,6 +1,14 @@
 """The concurrent-learning history stack: recording instants, the filtered desired regressor at
-them, the recorded memory and the CL term a law reads."""
+them, the recorded memory, the recording policies that fill it and the CL term a law reads."""
 
+from ._policy import (
+    AbstractRecordingPolicy as AbstractRecordingPolicy,
+    FixedInstants as FixedInstants,
+    SingularValueMax as SingularValueMax,
+    SlidingWindow as SlidingWindow,
+    StackEntry as StackEntry,
+    ThresholdNovelty as ThresholdNovelty,
+)
 from ._stack import (
     CLTerm as CLTerm,
     Refresh as Refresh,

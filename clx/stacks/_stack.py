@@ -15,6 +15,7 @@ import jax.tree_util as jtu
 import numpy as np
 
 from .. import _linalg as linalg
+from ._policy import AbstractRecordingPolicy, FixedInstants
 from .._misc import as_float_array, errors_as_nan, is_concrete, spectral_norm
 from .._types import Array, Bool, Float, Int, ParamMatrix, ParamVector, Scalar
 
@@ -35,10 +36,17 @@ class Stack(eqx.Module):
 
     ``refresh=None`` is the paper's fixed stack (the default); ``refresh=Refresh(period=T)``
     re-records the instants shifted by each period and swaps the new window in when complete.
+
+    ``policy``: a recording policy (``clx.stacks.SingularValueMax()``, ...; ``_policy.py``) makes
+    ``times`` the *candidate* instants and the stack ``capacity`` slots of per-run state that the
+    policy fills while the run goes (``None`` or ``FixedInstants()``: every instant recorded,
+    the paper's stack, bit for bit).
     """
 
     times: Float[Array, " N"] = eqx.field(converter=as_float_array)
     refresh: Refresh | None = None
+    policy: AbstractRecordingPolicy | None = None
+    capacity: int | None = eqx.field(static=True, default=None)
 
     def __check_init__(self):
         if jnp.ndim(self.times) != 1 or self.times.shape[0] < 1:
@@ -49,6 +57,15 @@ class Stack(eqx.Module):
                 raise ValueError(f"Stack.times must be > 0 (tau_f(0) = Y_df(0) = 0 carry no information), got {t.tolist()}")
             if not np.all(np.diff(t) > 0):
                 raise ValueError(f"Stack.times must be strictly increasing, got {t.tolist()}")
+        if self.online:
+            if self.capacity is None or int(self.capacity) < 1:
+                raise ValueError(f"a stack with the policy {type(self.policy).__name__} needs capacity >= 1 (its slots), "
+                                 f"got {self.capacity}")
+            if self.refresh is not None:
+                raise ValueError("refresh is the fixed-instant stack's windows; an online policy chooses its own "
+                                 "entries (SlidingWindow keeps the newest ones)")
+        elif self.capacity is not None:
+            raise ValueError("capacity is for a stack with an online recording policy (policy=...)")
         if self.refresh is not None:
             if not is_concrete(self.times):
                 raise ValueError("a refreshed stack needs concrete (non-traced) Stack.times")
@@ -61,6 +78,20 @@ class Stack(eqx.Module):
     @property
     def size(self) -> int:
         return self.times.shape[0]
+
+    @property
+    def online(self) -> bool:
+        """Whether a policy chooses the entries while the run goes (anything but fixed instants)."""
+        return self.policy is not None and not isinstance(self.policy, FixedInstants)
+
+    @property
+    def slots(self) -> int:
+        """Entries the run's memory holds: ``capacity`` online, else one per instant."""
+        return int(self.capacity) if self.online else self.size
+
+    @property
+    def recording_policy(self) -> AbstractRecordingPolicy:
+        return FixedInstants() if self.policy is None else self.policy
 
     def num_windows(self, t1: float) -> int:
         """Windows that start before ``t1`` (1 for a fixed stack). Needs concrete times."""
@@ -311,21 +342,25 @@ class StackMemory(eqx.Module):
     U: Float[Array, "W N n"]
     rho: Float[Array, "W N"]
     recorded: Bool[Array, "W N"]
+    times: Float[Array, "W N"] | None = None  # each entry's instant (kept when the memory starts with it)
 
     @staticmethod
-    def empty(Y: Float[Array, "W N n p"]) -> "StackMemory":
+    def empty(Y: Float[Array, "W N n p"], with_times: bool = False) -> "StackMemory":
         W, N, n, _ = Y.shape
         return StackMemory(
-            Y=Y, U=jnp.zeros((W, N, n), Y.dtype), rho=jnp.zeros((W, N), Y.dtype), recorded=jnp.zeros((W, N), bool)
+            Y=Y, U=jnp.zeros((W, N, n), Y.dtype), rho=jnp.zeros((W, N), Y.dtype), recorded=jnp.zeros((W, N), bool),
+            times=jnp.full((W, N), jnp.nan, Y.dtype) if with_times else None,
         )
 
-    def record(self, window: Int[Array, ""], slot: Int[Array, ""], U_i, rho_i, Y_i=None) -> "StackMemory":
+    def record(self, window: Int[Array, ""], slot: Int[Array, ""], U_i, rho_i, Y_i=None, t_i=None) -> "StackMemory":
         Y = self.Y if Y_i is None else self.Y.at[window, slot].set(Y_i)
+        times = self.times if self.times is None or t_i is None else self.times.at[window, slot].set(t_i)
         return StackMemory(
             Y=Y,
             U=self.U.at[window, slot].set(U_i),
             rho=self.rho.at[window, slot].set(rho_i),
             recorded=self.recorded.at[window, slot].set(True),
+            times=times,
         )
 
     def active_window(self) -> Int[Array, ""]:
