@@ -459,3 +459,21 @@ def test_status_lines_do_not_print_onto_the_bar(finished, tmp_path, capsys):
     said = [line for line in err.split("\n") if "clx:" in line]
     assert said and all("|" not in line.split("\r")[-1].split("clx:")[0] for line in said), said
     assert all(line.split("\r")[-1].startswith("clx:") for line in said), said
+
+
+def test_a_complete_merged_folder_reruns_without_computing_or_merging(finished, tmp_path, monkeypatch, capsys):
+    import clx.experiments._runner as runner
+
+    again = tmp_path / "again"
+    shutil.copytree(finished, again)
+    merges = []
+    monkeypatch.setattr(runner, "merge_results", lambda plan, session=None: merges.append(plan.out))
+    capsys.readouterr()
+    ex.run_experiment(config(), again, progress=False)
+    assert merges == [] and "nothing to compute: all 2 chunks are done and merged" in capsys.readouterr().err
+    # a chunk written after the merge (another process's, a recomputed one) is merged again
+    index = next((again / "chunks").glob("chunk-*.json"))
+    later = (again / "manifest.json").stat().st_mtime_ns + 10**9
+    os.utime(index, ns=(later, later))
+    ex.run_experiment(config(), again, progress=False)
+    assert merges == [again]

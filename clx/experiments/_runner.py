@@ -30,8 +30,8 @@ from ._measure import compile_batch, measure_chunk
 from ._merge import merge_results
 from ._sampling import Plan, make_plan
 from ._schema import ExperimentConfig
-from ..results._store import (chunk_path, discard_chunk, done_chunks, now, pending_chunks, prepare_folder, verify_chunk,
-                    write_chunk, write_session)
+from ..results._store import (chunk_path, discard_chunk, done_chunks, merge_is_current, now, pending_chunks,
+                              prepare_folder, verify_chunk, write_chunk, write_session)
 
 
 def run_chunk(plan: Plan, c: int, *, executor=None) -> dict:
@@ -280,6 +280,9 @@ def _run_locked(plan, say, tell, process_index, process_count, executor, isolate
                    started=now(), isolated=isolated, compile_time_s=0.0, compile_cached=False, run_time_s=0.0,
                    samples_computed=0, chunks_computed=0, chunks_resumed=n_mine - len(todo), restarts=0)
     start_done = set(mine_done)
+    if not todo and len(verified) == plan.n_chunks and merge_is_current(out, plan.n_chunks):
+        tell(f"clx: nothing to compute: all {plan.n_chunks} chunks are done and merged in {out}")
+        return
 
     def unverified(done):  # finished chunks not verified yet and not written by this process
         return sorted(c for c in done - verified

@@ -125,6 +125,19 @@ class PendingChunks(Sequence):
         return len(self) * chunk_size - (chunk_size - short if mine_last else 0)
 
 
+def merge_is_current(out, n_chunks: int) -> bool:
+    """Whether folder ``out``'s merged results (summary.parquet, manifest.json) exist and were
+    written after every one of its ``n_chunks`` chunks (a rerun of a complete folder has nothing
+    to do)."""
+    out = pathlib.Path(out)
+    try:
+        merged = min((out / "summary.parquet").stat().st_mtime_ns, (out / "manifest.json").stat().st_mtime_ns)
+        newest = max(chunk_path(out, c, "json").stat().st_mtime_ns for c in range(n_chunks))
+    except (FileNotFoundError, ValueError):
+        return False
+    return merged >= newest
+
+
 def pending_chunks(plan, process_index: int = 0, process_count: int = 1) -> PendingChunks:
     """The chunks ``c % process_count == process_index`` of ``plan`` not finished yet."""
     return PendingChunks(plan.n_chunks, process_index, process_count, done_chunks(plan.out))
