@@ -30,7 +30,7 @@ class ThresholdCL(clx.controllers.AbstractController):
     lam: jax.Array = eqx.field(converter=jnp.asarray, default=5.0)
     kd: jax.Array = eqx.field(converter=jnp.asarray, default=20.0)
     beta: jax.Array = eqx.field(converter=jnp.asarray, default=2.0)
-    k_theta: jax.Array = eqx.field(converter=jnp.asarray, default=1.0)
+    k_theta: jax.Array = eqx.field(converter=jnp.asarray, default=0.3)
     filter_beta: jax.Array = eqx.field(converter=jnp.asarray, default=5.0)
 
     uses_velocity: ClassVar[bool] = True

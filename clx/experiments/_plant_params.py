@@ -73,7 +73,8 @@ def nominal_value(s: Sampled, nominal: np.ndarray | None) -> np.ndarray:
     return np.asarray(nominal if s.is_relative else s.params[0], float)
 
 
-def entry_shape(s: Sampled, nominal: np.ndarray | None) -> tuple[int, ...]:
+def argument_shape(s: Sampled, nominal: np.ndarray | None) -> tuple[int, ...]:
+    """Shape of one draw: the default's for a relative form, else the form's own."""
     return tuple(np.shape(nominal)) if s.is_relative else tuple(s.shape())
 
 

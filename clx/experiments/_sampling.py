@@ -30,7 +30,7 @@ from ._sampled import Sampled, can_be_nonzero
 from ._jax_setup import enable_x64
 from ._schema import ExperimentConfig
 from ._sections import perturbation_entries
-from ._plant_params import PlantArguments, entry_shape as argument_shape
+from ._plant_params import PlantArguments, argument_shape
 from ._user_sections import entry_shape
 
 PERTURBATION_KEY = "perturbation"  # the input name whose key draws a sample's perturbation waveforms
@@ -98,7 +98,9 @@ class Plan:
     ``q0, theta, theta_hat0, dq0``, ``gain.<name>`` for the gains that vary per sample and
     ``trajectory.<name>`` for the trajectory parameters drawn per run (``trajectory_params``;
     the batch builds the trajectory from ``trajectory_factory`` and ``trajectory_fixed`` with
-    them, inside the vmap, as it builds the controller from its sampled gains)."""
+    them, inside the vmap, as it builds the controller from its sampled gains), and
+    ``system.<name>`` for the system factory's arguments drawn per run (``plant_arguments``
+    turns them into each sample's ``theta`` on the host)."""
 
     config: ExperimentConfig
     out: pathlib.Path
