@@ -75,11 +75,16 @@ def test_initial_positions_about_the_desired_start(tmp_path):
 
 
 def test_the_drawn_plant_is_the_one_that_runs(tmp_path):
+    """One batch through ``clx.experiments.run``: drawn link mass and length, q0 about q_d(0), on
+    the config's Euler loop at 0.5 ms (t1 = 1 s: 2000 steps per run; the arm's light second link
+    makes the feedback mode too fast for 2-ms steps)."""
     from clx.experiments import load, run
 
     cfg = config(tmp_path, m2={"uniform": [1.5, 2.5]}, l1={"relative_uniform": 0.1})
     cfg["sampling"]["q0_relative_to_desired"] = True
+    cfg["solver"] = {"method": "euler", "dt0": 0.0005}  # and the config's fixed step reaches the run
     table = load(run(cfg, tmp_path / "out", progress=False)).table
+    assert (table["status"] == "ok").all() and (table["num_steps"] == 2000).all()
     factory = pelican(tmp_path)
     thetas = np.stack([np.asarray(factory(m2=m, l1=l).theta) for m, l in zip(table["system_m2"], table["system_l1"])])
     np.testing.assert_array_equal(table[[f"theta_{i}" for i in range(7)]].to_numpy(), thetas)

@@ -309,7 +309,7 @@ def test_multi_sine_is_built_in_and_its_sampled_parameters_are_checked():
 
 
 def test_the_examples_validate():
-    for name in ("sigma_mod", "memory_cl"):
+    for name in ("sigma_mod", "memory_cl", "threshold_cl"):
         r = CliRunner().invoke(main, ["validate", str(EXAMPLES / f"{name}.yaml")])
         assert r.exit_code == 0, r.output
 

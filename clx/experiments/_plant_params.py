@@ -20,7 +20,8 @@ import jax.tree_util as jtu
 import numpy as np
 
 from ._plants import box_vertices, theta_box
-from ._sampled import Sampled, parse_sampled
+from ._sampled import Sampled
+from ._user_sections import split_sampled_params
 from ..systems._system import inertia_bounds
 
 
@@ -41,29 +42,17 @@ def split_system_params(overrides: dict, factory) -> tuple[dict, dict[str, Sampl
     drawn per run; ``nominal[k]`` is the factory's default for ``k`` (what relative forms scale).
     Raises ``ValueError`` starting with ``system.<key>:`` for a bad form, a grid, or a relative
     form without a default."""
-    fixed, sampled, nominal = {}, {}, {}
-    defaults = factory_defaults(factory)
-    for key, value in overrides.items():
-        if not isinstance(value, (dict, Sampled)):
-            fixed[key] = value
-            continue
-        try:
-            s = parse_sampled(value, relative=True, what=f"system.{key}")
-        except ValueError as err:
-            raise ValueError(f"system.{key}: {err}") from None
-        if s.is_grid:
-            raise ValueError(f"system.{key}: a grid over a system argument is not supported; draw it per run with a "
-                             "distribution (or sweep sampling.theta)")
-        if s.kind == "fixed":
-            fixed[key] = value
-            continue
+    fixed, sampled = split_sampled_params(overrides, "system", relative=True, grid_hint=(
+        "a grid over a system argument is not supported; draw it per run with a distribution (or sweep "
+        "sampling.theta)"))
+    defaults, nominal = factory_defaults(factory), {}
+    for key, s in sampled.items():
         if s.is_relative:
             try:
                 nominal[key] = np.asarray(defaults[key], float)
             except (KeyError, TypeError, ValueError):
                 raise ValueError(f"system.{key}: {s.kind} is relative to the factory's default, and it has no "
                                  f"numeric default for {key!r}; give an absolute form ({{uniform: [low, high]}}, ...)") from None
-        sampled[key] = s
     return fixed, sampled, nominal
 
 

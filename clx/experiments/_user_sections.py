@@ -84,26 +84,33 @@ def source_of(config, section: str) -> str:
 # ---- sampled trajectory parameters -------------------------------------------------------------
 
 
-def split_trajectory_params(kwargs: dict) -> tuple[dict, dict[str, Sampled]]:
-    """``(fixed, sampled)``: a mapping value (``{uniform: [...]}``, ...) is a sampled parameter,
-    anything else a fixed one. Raises ``ValueError`` naming the parameter for a bad form or a grid."""
+def split_sampled_params(kwargs: dict, section: str, *, relative: bool, grid_hint: str) -> tuple[dict, dict[str, Sampled]]:
+    """``(fixed, sampled)`` of a section's keyword arguments: a mapping value (``{uniform: [...]}``,
+    ...) is drawn per run, anything else is fixed. Raises ``ValueError`` starting with
+    ``<section>.<key>:`` for a bad form or a grid (``grid_hint`` says why and what to do)."""
     fixed, sampled = {}, {}
     for key, value in kwargs.items():
         if not isinstance(value, (dict, Sampled)):
             fixed[key] = value
             continue
         try:
-            s = parse_sampled(value, relative=False, what=f"trajectory.{key}")
+            s = parse_sampled(value, relative=relative, what=f"{section}.{key}")
         except ValueError as err:
-            raise ValueError(f"trajectory.{key}: {err}") from None
+            raise ValueError(f"{section}.{key}: {err}") from None
         if s.is_grid:
-            raise ValueError(f"trajectory.{key}: a grid over a trajectory parameter is not supported (the run facts "
-                             "are those of one trajectory); draw it per run with a distribution instead")
+            raise ValueError(f"{section}.{key}: {grid_hint}")
         if s.kind == "fixed":
             fixed[key] = value
         else:
             sampled[key] = s
     return fixed, sampled
+
+
+def split_trajectory_params(kwargs: dict) -> tuple[dict, dict[str, Sampled]]:
+    """The trajectory's ``(fixed, sampled)`` parameters (``split_sampled_params``)."""
+    return split_sampled_params(kwargs, "trajectory", relative=False, grid_hint=(
+        "a grid over a trajectory parameter is not supported (the run facts are those of one trajectory); draw it "
+        "per run with a distribution instead"))
 
 
 def representative(s: Sampled) -> np.ndarray:

@@ -106,7 +106,8 @@ def simulate(
     of ``dt0`` (required then), so that a discrete-time loop is reproduced step for step (its stack
     then stores the loop's own filter ``Y_df(t_i)``, not the offline solve's); every
     save time, recording instant and ``t1`` must then be a multiple of ``dt0`` (a boundary off the
-    grid would split a step). ``dt0`` of an adaptive solver is only its first step.
+    grid would split a step; those on it are taken as ``k dt0``). ``dt0`` of an adaptive solver is
+    only its first step.
     ``max_steps`` bounds each segment between recording instants. The run never raises on a
     numerical failure: ``Solution.status`` says ``ok``, ``max_steps`` or ``diverged``.
     ``t1``, tolerances and sizes are static (Python numbers); arrays may be traced, so
@@ -173,7 +174,7 @@ def simulate(
             theta_hat0,
             ts,
             sched,
-            segments(sched, stack, t1, ts),
+            on_step_grid(segments(sched, stack, t1, ts), dt0 if fixed_step(solver) else None),
             t1,
             solver,
             float(rtol),
@@ -202,6 +203,19 @@ def check_step_grid(dt0, boundaries, ts) -> None:
         if off.size:
             raise ValueError(f"with the fixed step dt0 = {dt0:g} every {what} must be a multiple of dt0 (a boundary off "
                              f"the grid splits a step); {times[off[0]]:g} is not")
+
+
+def on_step_grid(segment_table, dt0):
+    """With a fixed step, the segments' ends snapped to the nearest multiple of ``dt0``: boundaries
+    a rounding apart (a save time and a stack instant computed differently) then coincide, and no
+    sliver step is taken between them."""
+    (ta, tb, kind, window, slot), save_segment = segment_table
+    if dt0 is None:
+        return segment_table
+    xp = np if is_concrete(tb) else jnp
+    tb = xp.round(tb / dt0) * float(dt0)
+    ta = xp.concatenate([xp.zeros((1,), tb.dtype), tb[:-1]])
+    return (ta, tb, kind, window, slot), save_segment
 
 
 def _where(pred, a, b):
