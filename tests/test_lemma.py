@@ -53,7 +53,7 @@ def test_the_lemma_margin_matches_numpy_on_a_run(run):
     """``|Omega| = |tau_f - Y_df theta|`` and ``r = q_d' - q' + alpha e`` from the saved state in numpy,
     the bounding functions written out by hand: the same margins to 1e-10."""
     ctrl, sol, ts, rows = run
-    out = lemma_metrics(ctrl, SYSTEM, TRAJ, sol, rows, np.zeros(20, int), np.arange(20), joint_samples(SYSTEM))
+    out = lemma_metrics(ctrl, SYSTEM, TRAJ, sol, jnp.asarray(STACK.times)[None], joint_samples(SYSTEM))
     st = sol.state
     theta = np.asarray(SYSTEM.theta)
     omega = np.linalg.norm(np.asarray(st.tau_f) - np.einsum("tij,j->ti", np.asarray(st.Y_df), theta), axis=1)
@@ -109,7 +109,7 @@ def test_the_recording_saves_leave_the_output_grid_unchanged():
     plan = make_plan(load_config("configs/default.yaml", ["n_samples=2", "chunk_size=2", "t1=6"]), "/tmp/unused")
     grid = M.save_grid(plan)
     assert np.array_equal(grid.ts[grid.output_rows], plan.ts)
-    assert np.array_equal(grid.ts[grid.record_rows], np.asarray(plan.stack.times))
+    assert np.array_equal(np.setdiff1d(grid.ts, plan.ts), np.setdiff1d(np.asarray(plan.stack.times), plan.ts))
     kw = dict(q0=jnp.array([0.2, 0.1]), theta_hat0=jnp.zeros(5), t1=6.0)
     alone = clx.simulate(SYSTEM, clx.controllers.FSFB(), TRAJ, plan.stack, ts=plan.ts, **kw)
     merged = M.saved_at(clx.simulate(SYSTEM, clx.controllers.FSFB(), TRAJ, plan.stack, ts=grid.ts, save_state=True,

@@ -1,6 +1,6 @@
 """Adaptive controllers: the paper's three laws and the baselines of SPEC section 6."""
 
-from ._baselines import ICL as ICL, ICLState as ICLState, NoCL as NoCL, SlotineLi as SlotineLi
+from ._baselines import ICL as ICL, AccelCL as AccelCL, ICLState as ICLState, NoCL as NoCL, SlotineLi as SlotineLi
 
 from ._conditions import thm1_gamma as thm1_gamma
 from ._controller import (
@@ -8,6 +8,7 @@ from ._controller import (
     Desired as Desired,
     Filters as Filters,
     Measurement as Measurement,
+    RecordEvent as RecordEvent,
 )
 from ._gains import (
     StackConstants as StackConstants,

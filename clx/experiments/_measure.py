@@ -67,27 +67,26 @@ def log10_bins(series, lo: float, hi: float, bins: int):
 
 @dataclasses.dataclass(frozen=True)
 class SaveGrid:
-    """A run's save times: the output grid merged with the recording instants (host arrays).
-    ``output_rows`` / ``record_rows``: where each lands; ``record_window``, ``record_slot``: the
-    stack entry each recording fills."""
+    """A run's save times: the output grid merged with the recording instants (candidates, for an
+    online policy), on the host; ``output_rows``: where the output grid lands."""
 
     ts: np.ndarray
     output_rows: np.ndarray
-    record_rows: np.ndarray
-    record_window: np.ndarray
-    record_slot: np.ndarray
 
 
 def save_grid(plan: Plan) -> SaveGrid:
     sched = schedule(plan.stack, plan.config.t1)
-    index = np.asarray(sched.index, np.int64)
-    recordings = plan.stack.host_window_times(sched.num_windows).reshape(-1)[index]
+    recordings = plan.stack.host_window_times(sched.num_windows).reshape(-1)[np.asarray(sched.index, np.int64)]
     ts = np.concatenate([np.asarray(plan.ts, np.float64), recordings])
     order = np.argsort(ts, kind="stable")
-    position = np.argsort(order)
-    T = len(plan.ts)
-    return SaveGrid(ts=ts[order], output_rows=position[:T], record_rows=position[T:],
-                    record_window=index // sched.size, record_slot=index % sched.size)
+    return SaveGrid(ts=ts[order], output_rows=np.argsort(order)[: len(plan.ts)])
+
+
+def entry_times(plan: Plan, sol: Solution):
+    """The instant of each stack entry (W, N): chosen by the run (online policy) or fixed."""
+    if sol.stack_times is not None:
+        return sol.stack_times
+    return jnp.asarray(plan.stack.host_window_times(sol.stack_recorded.shape[0]))
 
 
 def saved_at(sol: Solution, rows: np.ndarray) -> Solution:
@@ -116,12 +115,11 @@ def measure_sample(plan: Plan, inputs: dict) -> dict:
         system, ctrl, trajectory, plan.stack, q0=inputs["q0"], theta_hat0=inputs["theta_hat0"],
         dq0=inputs["dq0"], t1=cfg.t1, ts=grid.ts, rtol=cfg.solver.rtol, atol=cfg.solver.atol,
         max_steps=cfg.solver.max_steps, divergence_bound=cfg.solver.divergence_bound,
-        solver=cfg.solver.method, lockstep=cfg.solver.lockstep, save_state=True,
+        solver=cfg.solver.method, lockstep=cfg.solver.lockstep, dt0=cfg.solver.dt0, save_state=True,
         perturbation=sample_perturbation(plan, inputs),
     )
     sol = saved_at(sol_all, grid.output_rows)
-    lemma = lemma_metrics(ctrl, system, trajectory, sol_all, grid.record_rows, grid.record_window,
-                          grid.record_slot, joint_samples(plan.system))
+    lemma = lemma_metrics(ctrl, system, trajectory, sol_all, entry_times(plan, sol_all), joint_samples(plan.system))
     e_norm = jnp.linalg.norm(sol.e, axis=-1)
     th_norm = jnp.linalg.norm(sol.theta_tilde, axis=-1)
     try:
@@ -140,7 +138,11 @@ def measure_sample(plan: Plan, inputs: dict) -> dict:
     corrected = corrected_metrics(plan, sol, system.theta, kappa)
     lo, hi = cfg.output.hist_range
     series = jnp.stack([e_norm, th_norm, sol.y_norm])  # (signal, time), in SIGNALS order
+    chosen = {}
+    if plan.stack.online:  # the instants the policy kept, per slot (NaN: empty), and how many
+        chosen = dict(stack_count=jnp.sum(sol.stack_recorded[0]), stack_times=sol.stack_times[0])
     return dict(
+        **chosen,
         status=sol.status,
         success=success,
         t_end=sol.t_end,
@@ -182,7 +184,10 @@ def corrected_metrics(plan: Plan, sol, theta, kappa) -> dict:
     theta_star = stack_fixed_point(sol.stack_Y, sol.stack_U, sol.stack_recorded)
     y_star = shifted_error_norm(sol.y_norm, sol.theta_tilde, sol.theta_hat, theta_star)
     period = None if plan.stack.refresh is None else float(plan.stack.refresh.period)
-    t_complete = stack_completion_time(jnp.asarray(plan.stack.times), sol.stack_recorded, period)
+    if plan.stack.online:  # the stack's content is final at its last recording
+        t_complete = jnp.max(jnp.where(sol.stack_recorded[0], sol.stack_times[0], 0.0))
+    else:
+        t_complete = stack_completion_time(jnp.asarray(plan.stack.times), sol.stack_recorded, period)
     out = corrected_claim_metrics(sol.ts, sol.theta_hat, y_star, sol.stack_Y, sol.stack_U, sol.stack_recorded,
                                   theta, kappa, t_complete, sol.status)
     out.pop("floor_final")  # = theta_tilde_final
@@ -265,6 +270,10 @@ def measure_chunk(plan: Plan, c: int, fn) -> ChunkResult:
     for name in FLOAT_COLUMNS + INITIAL_COLUMNS:
         cols[name] = np.asarray(out[name], np.float64)[v]
     cols["num_steps"] = np.asarray(out["num_steps"], np.int64)[v]
+    if "stack_count" in out:
+        cols["stack_count"] = np.asarray(out["stack_count"], np.int64)[v]
+        for k, column in enumerate(np.asarray(out["stack_times"], np.float64)[v].T):
+            cols[f"stack_t_{k}"] = column
     cols.update({k: val[v] for k, val in plan.input_columns(inputs).items()})
     cols["m1"], cols["m2"] = inputs["m1"][v], inputs["m2"][v]
 

@@ -71,14 +71,13 @@ def apriori_floor_bound(Y: Float[Array, "N n p"], recorded: Bool[Array, " N"], w
     return jnp.where(well_posed, total / jnp.where(well_posed, eig[0], 1.0), jnp.nan)
 
 
-def lemma_metrics(controller, system, trajectory, sol, record_rows, record_window, record_slot, qs) -> dict:
+def lemma_metrics(controller, system, trajectory, sol, entry_times, qs) -> dict:
     """The per-sample lemma columns of one run: ``omega_ratio_max`` (``max_t |Omega| / w``),
     ``lemma_margin_own`` and ``lemma_margin_appendix`` (``lemma_margin`` with each bounding
     function), ``apriori_bound_own`` and ``apriori_bound_appendix`` (``apriori_floor_bound`` over
-    the active window). ``sol``: a ``Solution`` saved with ``save_state=True`` whose saved times
-    include every recording instant, at rows ``record_rows`` (host indices), recorded into
-    ``(record_window, record_slot)``; ``qs``: the joint samples of the plant constants. All NaN
-    when the law bounds no residual, or the run failed."""
+    the active window). ``sol``: a ``Solution`` saved with ``save_state=True`` at times that include
+    every stack entry's instant ``entry_times`` (W, N; entries not recorded are ignored); ``qs``: the
+    joint samples of the plant constants. All NaN when the law bounds no residual, or the run failed."""
     nan = jnp.full((), jnp.nan, sol.ts.dtype)
     names = ("omega_ratio_max", "lemma_margin_own", "lemma_margin_appendix", "apriori_bound_own",
              "apriori_bound_appendix")
@@ -88,20 +87,15 @@ def lemma_metrics(controller, system, trajectory, sol, record_rows, record_windo
     if series is None:
         return {k: nan for k in names}
     omega, w, rho_own, rho_app = series
-    W, N = sol.stack_recorded.shape
-    rows = jnp.asarray(record_rows, jnp.int32)
-
-    def at_records(x):
-        return jnp.zeros((W, N), x.dtype).at[jnp.asarray(record_window), jnp.asarray(record_slot)].set(x[rows])
-
     active = jnp.maximum(jnp.sum(jnp.all(sol.stack_recorded, axis=1)) - 1, 0)
     Y, recorded = sol.stack_Y[active], sol.stack_recorded[active]
-    w_i = at_records(w)[active]
+    # the saved row of each entry's instant (saved exactly there; an unrecorded entry's row is unused)
+    rows = jnp.clip(jnp.searchsorted(sol.ts, jnp.nan_to_num(entry_times[active])), 0, sol.ts.shape[0] - 1)
     out = dict(
         omega_ratio_max=lemma_margin(omega, w, jnp.ones_like(w)),
         lemma_margin_own=lemma_margin(omega, w, rho_own),
         lemma_margin_appendix=lemma_margin(omega, w, rho_app),
-        apriori_bound_own=apriori_floor_bound(Y, recorded, w_i, at_records(rho_own)[active]),
-        apriori_bound_appendix=apriori_floor_bound(Y, recorded, w_i, at_records(rho_app)[active]),
+        apriori_bound_own=apriori_floor_bound(Y, recorded, w[rows], rho_own[rows]),
+        apriori_bound_appendix=apriori_floor_bound(Y, recorded, w[rows], rho_app[rows]),
     )
     return {k: jnp.where(sol.status == 0, v, jnp.nan) for k, v in out.items()}

@@ -12,11 +12,12 @@ import jax.tree_util as jtu
 import numpy as np
 
 from ._closed_loop import ClosedLoopState, closed_loop, closed_loop_vector_field, desired, initial_controller_state, measure
-from ..controllers._controller import AbstractController, Filters
+from ..controllers._controller import AbstractController, Filters, RecordEvent
 from ..solvers._lockstep import SegmentResult, lockstep_segment
-from .._misc import errors_as_nan
+from .._misc import errors_as_nan, is_concrete
 from ._solver_choice import resolve_solver
-from ..solvers._stepsize import GuardedController, diverged, rms_norm
+from ..solvers._stepsize import GuardedConstantStep, GuardedController, diverged, fixed_step, rms_norm
+from ..stacks._policy import StackEntry
 from ..stacks._stack import (
     CLTerm, Schedule, Stack, StackMemory, filter_inputs_known, lambda_min, schedule, segments, stack_regressors,
 )
@@ -62,6 +63,7 @@ class Solution(eqx.Module):
     assumption1: Bool[Array, ""]
     state: ClosedLoopState | None  # the full ODE state at ts (when save_state=True)
     final_state: ClosedLoopState
+    stack_times: Float[Array, "W N"] | None = None  # each entry's instant, for a stack with an online policy
 
 
 def _status_of(code: Int[Array, "*b"], crossed: Bool[Array, "*b"]) -> Int[Array, "*b"]:
@@ -99,7 +101,13 @@ def simulate(
     ``Solution.assumption1``). ``ts``: save times (default ``n_save`` points on ``[0, t1]``).
     ``solver``: a name in ``clx.SOLVERS`` (default ``"auto"``: ``"kencarp5"``, i.e. ``clx.IMEXKenCarp``
     with the CL term implicit and the rest explicit, for a law that exposes ``cl_gain``, else
-    ``"tsit5"``; see ``clx.auto_solver``) or any diffrax solver, with a PID step-size controller;
+    ``"tsit5"``; see ``clx.auto_solver``) or any diffrax solver: one with an error estimate gets a
+    PID step-size controller, one without (``diffrax.Euler()``, name ``"euler"``) constant steps
+    of ``dt0`` (required then), so that a discrete-time loop is reproduced step for step (its stack
+    then stores the loop's own filter ``Y_df(t_i)``, not the offline solve's); every
+    save time, recording instant and ``t1`` must then be a multiple of ``dt0`` (a boundary off the
+    grid would split a step; those on it are taken as ``k dt0``). ``dt0`` of an adaptive solver is
+    only its first step.
     ``max_steps`` bounds each segment between recording instants. The run never raises on a
     numerical failure: ``Solution.status`` says ``ok``, ``max_steps`` or ``diverged``.
     ``t1``, tolerances and sizes are static (Python numbers); arrays may be traced, so
@@ -146,11 +154,14 @@ def simulate(
         if not float(value) > 0:
             raise ValueError(f"{name} must be positive, got {value}")
     sched = schedule(stack, t1)
+    if fixed_step(solver):
+        check_step_grid(dt0, sched.boundaries(stack, t1), ts)
+        lockstep = False  # every run of a batch already takes the same steps
     # Known before the run in every experiment (fixed beta, trajectory and instants): solved once,
     # outside this run's program (clx.filtered_desired_regressor).
     stack_Y = None
-    if filter_inputs_known(system, trajectory, controller.beta, stack.times):
-        stack_Y = stack_regressors(system, trajectory, stack, controller.beta, sched.num_windows)
+    if not stack.online and filter_inputs_known(system, trajectory, controller.filter_gain(), stack.times):
+        stack_Y = stack_regressors(system, trajectory, stack, controller.filter_gain(), sched.num_windows)
     with errors_as_nan():
         return _simulate(
             system,
@@ -163,7 +174,7 @@ def simulate(
             theta_hat0,
             ts,
             sched,
-            segments(sched, stack, t1, ts),
+            on_step_grid(segments(sched, stack, t1, ts), dt0 if fixed_step(solver) else None),
             t1,
             solver,
             float(rtol),
@@ -175,6 +186,36 @@ def simulate(
             perturbation,
             bool(lockstep),
         )
+
+
+def check_step_grid(dt0, boundaries, ts) -> None:
+    """Raise ``ValueError`` unless ``dt0`` is positive and the concrete segment boundaries
+    (recording instants, save times, ``t1``) lie on its grid (to 1e-6 of a step)."""
+    if dt0 is None or not float(dt0) > 0:
+        raise ValueError(f"a fixed-step solver (no error estimate, e.g. diffrax.Euler) needs dt0 > 0, got {dt0}")
+    dt0 = float(dt0)
+    for what, times in (("recording instant (and t1)", boundaries), ("save time", ts)):
+        if not is_concrete(times):
+            continue
+        times = np.asarray(times, float)
+        steps = times / dt0
+        off = np.flatnonzero(np.abs(steps - np.round(steps)) > 1e-6 * np.maximum(1.0, np.abs(steps)))
+        if off.size:
+            raise ValueError(f"with the fixed step dt0 = {dt0:g} every {what} must be a multiple of dt0 (a boundary off "
+                             f"the grid splits a step); {times[off[0]]:g} is not")
+
+
+def on_step_grid(segment_table, dt0):
+    """With a fixed step, the segments' ends snapped to the nearest multiple of ``dt0``: boundaries
+    a rounding apart (a save time and a stack instant computed differently) then coincide, and no
+    sliver step is taken between them."""
+    (ta, tb, kind, window, slot), save_segment = segment_table
+    if dt0 is None:
+        return segment_table
+    xp = np if is_concrete(tb) else jnp
+    tb = xp.round(tb / dt0) * float(dt0)
+    ta = xp.concatenate([xp.zeros((1,), tb.dtype), tb[:-1]])
+    return (ta, tb, kind, window, slot), save_segment
 
 
 def _where(pred, a, b):
@@ -201,8 +242,17 @@ def _simulate(
 ):
     n, p = system.n, system.p
     dtype = q0.dtype
-    Y = stack_regressors(system, trajectory, stack, controller.beta, sched.num_windows) if stack_Y is None else stack_Y
-    memory0 = StackMemory.empty(Y)
+    if stack.online:  # the policy's slots, empty; no offline regressors (its entries are the run's own)
+        Y = jnp.zeros((1, stack.slots, n, p), dtype)
+    elif stack_Y is None:
+        Y = stack_regressors(system, trajectory, stack, controller.filter_gain(), sched.num_windows)
+    else:
+        Y = stack_Y
+    memory0 = StackMemory.empty(Y, with_times=stack.online)
+    policy = stack.recording_policy
+    # A run's own Y_df(t_i) where the law names no regressor: online (no offline entry exists) and
+    # on constant steps (a discrete-time loop stores its own filter).
+    own_filter = stack.online
     ctrl0 = initial_controller_state(system, controller, trajectory, q0, dq0, theta_hat0, perturbation)
     state0 = ClosedLoopState(
         q=q0, dq=dq0, tau_f=jnp.zeros((n,), dtype), Y_df=jnp.zeros((n, p), dtype), ctrl=ctrl0
@@ -227,9 +277,13 @@ def _simulate(
     # solve, inlined by XLA): tracing and batching the program take half the time (12.6-14.0 s ->
     # 5.1-6.8 s for the default config's experiment program, compile time unchanged).
     term = diffrax.ODETerm(eqx.filter_jit(closed_loop_vector_field))
-    step_controller = GuardedController(
-        pid=diffrax.PIDController(rtol=rtol, atol=atol, norm=rms_norm), bound=divergence_bound
-    )
+    constant_steps = fixed_step(solver)
+    if constant_steps:
+        step_controller = GuardedConstantStep(bound=divergence_bound)
+    else:
+        step_controller = GuardedController(
+            pid=diffrax.PIDController(rtol=rtol, atol=atol, norm=rms_norm), bound=divergence_bound
+        )
 
     # Segments between the recording instants and the save times, in time order (``segments``, built
     # before the jit). Each segment is one diffeqsolve; at its end the state is saved and/or U_i recorded.
@@ -258,40 +312,41 @@ def _simulate(
                                  lambda run_args: eqx.combine(run_args, static_args))
 
     def segment(carry, x):
-        state, memory, status, t_end, steps, dt = carry
+        state, memory, policy_state, status, t_end, steps, dt = carry
         ta, tb, kind, window, slot = x
         alive = status == Status.OK
         args = loop_args(memory)
         run_args = eqx.filter(args, eqx.is_array)
         sol = solve(ta, tb, alive, dt, _where(alive, state, state0), run_args)
         seg_steps = sol.num_steps
-        # Next segment starts with this one's mean accepted step (the PID controller adapts it).
-        dt = jnp.where(alive & (seg_steps > 0), (sol.t_reached - ta) / jnp.maximum(seg_steps, 1), dt)
+        if not constant_steps:  # the next segment starts with this one's mean accepted step (PID adapts it)
+            dt = jnp.where(alive & (seg_steps > 0), (sol.t_reached - ta) / jnp.maximum(seg_steps, 1), dt)
         state = _where(alive, sol.y1, state)
         t_end = jnp.where(alive, sol.t_reached, t_end)
         steps = steps + jnp.where(alive, seg_steps, 0)
         status = jnp.where(alive, _status_of(sol.result, sol.crossed), status)
         out = outputs(t_end, state, args)
-        # Record U_i = tau_f(t_i): the segment ends exactly at t_i.
-        des = desired(system, trajectory, tb, False)
-        meas = measure(controller, state.q, state.dq, tb, perturbation)
-        recorded = memory.record(
-            window,
-            slot,
-            state.tau_f,
-            controller.record_value(meas, des),
-            controller.record_regressor(state.ctrl, Filters(state.tau_f, state.Y_df), meas),
-        )
-        memory = _where((status == Status.OK) & (kind == 0), recorded, memory)
-        return (state, memory, status, t_end, steps, dt), out
+        # A stack instant: the segment ends exactly at t_i; the law forms the candidate, the policy decides.
+        event = record_event(system, controller, trajectory, tb, state, out["tau"], memory, args, perturbation)
+        entry = controller.record(state.ctrl, event)
+        if entry.Y is None and (own_filter or constant_steps):
+            entry = StackEntry(Y=state.Y_df, U=entry.U, rho=entry.rho)
+        recorded, new_policy_state, kept = policy.update(memory, policy_state, entry, tb, window, slot)
+        ctrl = controller.after_record(state.ctrl, event, kept)
+        at_instant = (status == Status.OK) & (kind == 0)
+        memory = _where(at_instant, recorded, memory)
+        policy_state = _where(at_instant, new_policy_state, policy_state)
+        if ctrl is not state.ctrl:  # the law changes its own state at a stack instant
+            state = eqx.tree_at(lambda s: s.ctrl, state, _where(at_instant, ctrl, state.ctrl))
+        return (state, memory, policy_state, status, t_end, steps, dt), out
 
     dt_init = jnp.asarray(1e-4 * t1 if dt0 is None else dt0, dtype)
     # A run that starts beyond the bound is diverged at t = 0 (later states are checked by the
     # step-size controller after every accepted step).
     status0 = jnp.where(diverged(state0, divergence_bound), Status.DIVERGED, Status.OK).astype(jnp.int32)
-    carry0 = (state0, memory0, status0, jnp.zeros((), dtype), jnp.zeros((), jnp.int32), dt_init)
+    carry0 = (state0, memory0, policy.init(memory0), status0, jnp.zeros((), dtype), jnp.zeros((), jnp.int32), dt_init)
     carry0 = _depending_on((system, controller, trajectory, perturbation, q0, dq0, theta_hat0, ts, Y), carry0)
-    (state, memory, status, t_end, steps, _), outs = jax.lax.scan(segment, carry0, xs)
+    (state, memory, _, status, t_end, steps, _), outs = jax.lax.scan(segment, carry0, xs)
     saved = jtu.tree_map(lambda a: a[save_segment], outs)
     after_end = ts > t_end
     saved = jtu.tree_map(
@@ -318,4 +373,18 @@ def _simulate(
         assumption1=jnp.all(dq0 == 0),
         state=saved.get("state"),
         final_state=state,
+        stack_times=memory.times,
     )
+
+
+def record_event(system, controller, trajectory, t, state: ClosedLoopState, tau, memory, args, perturbation) -> RecordEvent:
+    """What the law sees at stack instant ``t`` (``clx.controllers.RecordEvent``); the measured
+    acceleration only for a law that declares ``uses_acceleration``."""
+    des = desired(system, trajectory, t, controller.needs_regressor_rate)
+    meas = measure(controller, state.q, state.dq, t, perturbation)
+    ddq = Y_measured = None
+    if controller.uses_acceleration:
+        ddq = closed_loop(t, state, args[:4], perturbation)[0].dq
+        Y_measured = system.regressor(state.q, state.dq, ddq)
+    return RecordEvent(t=jnp.asarray(t, state.q.dtype), meas=meas, des=des, tau=tau,
+                       filters=Filters(state.tau_f, state.Y_df), ddq=ddq, Y_measured=Y_measured, memory=memory)
