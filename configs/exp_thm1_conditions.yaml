@@ -9,14 +9,15 @@
 # "rodas5" solver linearises the whole loop each step (1,500-2,000 steps for t1 = 20; issue 9), so this
 # batch runs at full size: 1024 runs in 42 s on 2 cores, every one ok ("kencarp5_arm", which takes
 # only the arm's block implicitly: 370 s, 16 runs stalled at max_steps).
-# t1 = 100 s: the theorem's own rate here is gamma / (2 lambda2) ~ 0.047 1/s, so its envelope falls to
-# the level |y| settles at only after ~70 s (the reveal time); a shorter horizon cannot test (th01).
+# t1 = 200 s: the theorem's own rate here is gamma / (2 lambda2) = 0.047 1/s, so its envelope falls to
+# the level |y| settles at (the parameter floor) only at the reveal time, 121-198 s over 256 runs of
+# this config at t1 = 100 s; a shorter horizon cannot show (th01) failing through its envelope.
 name: exp-thm1-conditions
 description: Theorem 1 with damping gains satisfying (kn01)/(kn02) (10x their lower bounds)
 seed: 0
 n_samples: 1024
 chunk_size: 256
-t1: 100.0
+t1: 200.0
 system: {name: two_link_planar}
 trajectory: {name: sinusoid_ramp}
 controller:
