@@ -216,6 +216,7 @@ def test_cluster_specs_are_parsed():
 
 
 @pytest.mark.slow
+@pytest.mark.timed  # compares the compile with the load: run alone (.ci/run)
 def test_the_cli_on_a_fresh_cache_compiles_once_and_the_other_worker_loads(tmp_path):
     """`clx run --cluster local:2` in a fresh process with an empty cache: one worker compiles,
     the other waits and loads the program; the table equals a single-process `clx run`."""

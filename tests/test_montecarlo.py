@@ -329,6 +329,7 @@ def test_manifest_records_the_run_facts_of_every_grid_point(reference):
 
 
 @pytest.mark.slow
+@pytest.mark.timed  # a worker gaining under 1 CPU s in 5 s counts as hung: run alone (.ci/run)
 def test_a_hung_worker_is_replaced_and_the_run_completes(reference, tmp_path, monkeypatch):
     """The isolated mode computes in a spawned worker; here the worker hangs once at chunk 1 (fault
     injection: it sleeps, using no CPU, as the XLA:CPU deadlock does), the supervisor kills it when

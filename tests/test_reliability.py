@@ -145,7 +145,7 @@ def _alive(pid):
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
-@pytest.mark.parametrize("sig", [pytest.param(signal.SIGTERM, marks=pytest.mark.slow), signal.SIGKILL])  # slow: time
+@pytest.mark.parametrize("sig", [pytest.param(signal.SIGTERM, marks=[pytest.mark.slow, pytest.mark.timed]), signal.SIGKILL])  # slow: time
 def test_the_worker_dies_with_clx_run(tmp_path, sig):
     cfg = write_yaml(tmp_path / "c.yaml", config(n_samples=64, chunk_size=8, t1=5.0))
     proc = subprocess.Popen([sys.executable, "-m", "clx.cli", "run", str(cfg), "--out", str(tmp_path / "out"),
