@@ -58,12 +58,21 @@ def package_record() -> dict:
     return out
 
 
-def final_states(solver: str, x: dict, device, t1: float) -> tuple[np.ndarray, np.ndarray]:
+def batch_fn(solver: str, t1: float):
+    """The benchmark's FSFB batch, jitted once per solver: called with inputs on the accelerator and
+    on the host it compiles for each device, and only once where the two are the same CPU."""
     import jax
 
-    from benchmarks.config import one_run_fn, state_vector
+    from benchmarks.config import one_run_fn
 
-    fn = jax.jit(jax.vmap(one_run_fn("FSFB", solver=solver, t1=t1)))
+    return jax.jit(jax.vmap(one_run_fn("FSFB", solver=solver, t1=t1)))
+
+
+def final_states(fn, x: dict, device) -> tuple[np.ndarray, np.ndarray]:
+    import jax
+
+    from benchmarks.config import state_vector
+
     xs = {k: jax.device_put(v, device) for k, v in x.items()}
     out = jax.block_until_ready(fn(xs["q0"], xs["theta"]))
     return state_vector(out), np.asarray(out["status"])
@@ -123,10 +132,11 @@ def compare(record: dict, args) -> None:
     x = inputs(args.n)
     record["solvers"] = {}
     for solver in SOLVERS_CHECKED:
+        fn = batch_fn(solver, args.t1)
         t0 = time.perf_counter()
-        on_dev, status_dev = final_states(solver, x, dev0, args.t1)
+        on_dev, status_dev = final_states(fn, x, dev0)
         t_dev = time.perf_counter() - t0
-        on_host, status_host = final_states(solver, x, host, args.t1)
+        on_host, status_host = final_states(fn, x, host)
         diff = float(np.max(np.abs(on_dev - on_host)))
         all_ok = bool((status_dev == clx.Status.OK).all() and (status_host == clx.Status.OK).all())
         record["solvers"][solver] = dict(max_abs_diff=diff, all_ok=all_ok, device_compile_and_run_s=t_dev)

@@ -31,17 +31,22 @@ def final_state(sol):
     return np.concatenate([np.asarray(sol.q[:, -1]), np.asarray(sol.dq[:, -1]), np.asarray(sol.theta_hat[:, -1])], 1)
 
 
-# behind slow: three compiles each (the default run measured 10:03 in a fresh clone with this one in it)
+@pytest.fixture(scope="module")
+def reference():
+    """The batch's final states in the default mode at a tight tolerance (one compile for the module)."""
+    return final_state(batch(lockstep=False, rtol=1e-11, atol=1e-13))
+
+
+# behind slow: two compiles each and the module's reference (the default run's time)
 @pytest.mark.parametrize("solver", [pytest.param(s, marks=pytest.mark.slow) for s in ("kencarp5", "tsit5", "rodas5p")])
-def test_lockstep_batch_meets_the_tolerance_of_its_own_runs(solver):
-    ref = final_state(batch(lockstep=False, rtol=1e-11, atol=1e-13))
+def test_lockstep_batch_meets_the_tolerance_of_its_own_runs(solver, reference):
     own = batch(lockstep=False, solver=solver)
     lock = batch(lockstep=True, solver=solver)
     assert np.all(np.asarray(lock.status) == 0)
     # one step sequence for the batch: the step count is the batch's
     assert len(set(np.asarray(lock.num_steps).tolist())) == 1
-    own_error = np.abs(final_state(own) - ref).max(axis=1)
-    lock_error = np.abs(final_state(lock) - ref).max(axis=1)
+    own_error = np.abs(final_state(own) - reference).max(axis=1)
+    lock_error = np.abs(final_state(lock) - reference).max(axis=1)
     # The batch's step is set by its largest error ratio, so each run's step is at most the one it
     # would take alone and no run is less accurate than its own run at the same tolerance
     # (measured: 0.28-0.63 of it with KenCarp5, 0.11-0.44 Tsit5, 0.42-0.84 Rodas5p; a batch norm
@@ -51,12 +56,11 @@ def test_lockstep_batch_meets_the_tolerance_of_its_own_runs(solver):
     assert np.abs(final_state(lock)[0] - final_state(lock)[1]).max() > 1e-3
 
 
-@pytest.mark.slow  # four more compiles
-def test_lockstep_at_tight_tolerance_agrees_with_the_default_mode():
-    ref = final_state(batch(lockstep=False, rtol=1e-11, atol=1e-13))
+@pytest.mark.slow  # two more compiles
+def test_lockstep_at_tight_tolerance_agrees_with_the_default_mode(reference):
     for solver in ("kencarp5", "tsit5"):
         tight = batch(lockstep=True, solver=solver, rtol=1e-10, atol=1e-12)
-        np.testing.assert_allclose(final_state(tight), ref, rtol=0, atol=1e-7)
+        np.testing.assert_allclose(final_state(tight), reference, rtol=0, atol=1e-7)
 
 
 @pytest.mark.slow  # two more compiles: the default run stays under 10 minutes on 2 cores

@@ -29,12 +29,12 @@ def test_vmap_equals_single_runs(make):
     assert float(jnp.max(jnp.abs(batched.q[0] - batched.q[1]))) > 1e-3
 
 
-@pytest.mark.slow  # ~30 s: behind slow to keep the default run under 10 minutes on 2 cores (.ci/run runs it)
+@pytest.mark.slow  # behind slow with the vmap check above, whose batched program it runs (the same shapes)
 def test_same_inputs_give_bit_identical_outputs():
     system, traj, stack = default_setup()
-    run = jax.jit(jax.vmap(lambda q0: clx.simulate(system, clx.controllers.OFBComposite(), traj, stack, q0=q0,
-                                                   theta_hat0=jnp.zeros(5), t1=6.0, n_save=31)))
-    q0s = jnp.array([[0.1, 0.2], [-0.3, 0.4]])
+    run = jax.vmap(lambda q0: clx.simulate(system, clx.controllers.OFBComposite(), traj, stack, q0=q0,
+                                           theta_hat0=jnp.zeros(5), t1=6.0, n_save=31))
+    q0s = jnp.array([[0.1, 0.2], [-0.3, 0.4], [0.5, -0.1], [0.0, 0.3]])
     a, b = run(q0s), run(q0s)
     for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
@@ -62,22 +62,22 @@ def test_absurd_gain_gives_max_steps_not_an_exception():
     assert bool(jnp.all(jnp.isnan(sol.q[sol.ts > sol.t_end])))
 
 
-@pytest.mark.slow  # ~20-40 s: behind slow to keep the default run under 10 minutes (.ci/run runs it)
+@pytest.mark.slow  # the batched and single programs of the OFBGradient vmap check above (the same shapes)
 def test_huge_initial_error_diverges_and_spares_the_batch():
     system, traj, stack = default_setup()
     ctrl = clx.controllers.OFBGradient()
-    q0s = jnp.array([[0.3, -0.3], [1e7, -1e7], [0.1, 0.2]])
-    run = lambda q0: clx.simulate(system, ctrl, traj, stack, q0=q0, theta_hat0=jnp.zeros(5), t1=4.0, n_save=21)
+    q0s = jnp.array([[0.3, -0.3], [1e7, -1e7], [0.1, 0.2], [-0.2, 0.4]])
+    run = lambda q0: clx.simulate(system, ctrl, traj, stack, q0=q0, theta_hat0=jnp.zeros(5), t1=6.0, n_save=31)
     batched = jax.vmap(run)(q0s)
-    assert [clx.STATUS_NAMES[int(s)] for s in batched.status] == ["ok", "diverged", "ok"]
-    for i in (0, 2):
+    assert [clx.STATUS_NAMES[int(s)] for s in batched.status] == ["ok", "diverged", "ok", "ok"]
+    for i in (0, 2, 3):
         np.testing.assert_allclose(batched.q[i], run(q0s[i]).q, rtol=1e-9, atol=1e-11)
 
 
 @pytest.mark.slow  # ~20-40 s: behind slow to keep the default run under 10 minutes (.ci/run runs it)
 def test_divergence_bound_is_configurable():
     system, traj, stack = default_setup()
-    kw = dict(q0=jnp.array([0.3, -0.3]), theta_hat0=jnp.zeros(5), t1=3.0)
+    kw = dict(q0=jnp.array([0.3, -0.3]), theta_hat0=jnp.zeros(5), t1=3.0, n_save=5)  # the gains check's first program
     assert int(clx.simulate(system, clx.controllers.FSFB(), traj, stack, **kw).status) == 0
     sol = clx.simulate(system, clx.controllers.FSFB(), traj, stack, divergence_bound=5.0, **kw)
     assert clx.STATUS_NAMES[int(sol.status)] == "diverged"

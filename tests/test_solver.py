@@ -119,12 +119,18 @@ def _run(ctrl, solver, t1=6.0, rtol=1e-10, q0=(0.4, -0.3), **kw):
                         solver=solver, rtol=rtol, atol=rtol * 1e-2, **kw)
 
 
-@pytest.mark.parametrize("solver", ["kencarp5", pytest.param("rodas5", marks=pytest.mark.slow)])  # slow: the default run's time
-@pytest.mark.parametrize(
-    "name", ["FSFB", pytest.param("OFBGradient", marks=pytest.mark.slow), pytest.param("OFBComposite", marks=pytest.mark.slow),
-             pytest.param("NoCL", marks=pytest.mark.slow),
-             pytest.param("SlotineLi", marks=pytest.mark.slow), pytest.param("ICL", marks=pytest.mark.slow)]
-)
+# KenCarp5 takes its implicit block from the law (``cl_gain``): checked on every law. Rodas5 takes
+# nothing from a law; what is a law's own there is its Jacobian pattern, checked for every law in the
+# default run and solved against the dense matrix for FSFB and OFBComposite (test_jacobian_structure,
+# the fewest and the most states): Rodas5 against Tsit5 on those two. All but FSFB with KenCarp5
+# behind slow (one compile each): the default run's time.
+AGREEMENT_CASES = ([("FSFB", "kencarp5")]
+                   + [pytest.param(name, "kencarp5", marks=pytest.mark.slow)
+                      for name in ("OFBGradient", "OFBComposite", "NoCL", "SlotineLi", "ICL")]
+                   + [pytest.param(name, "rodas5", marks=pytest.mark.slow) for name in ("FSFB", "OFBComposite")])
+
+
+@pytest.mark.parametrize("name, solver", AGREEMENT_CASES)
 def test_agrees_with_tsit5_at_tight_tolerance(name, solver):
     ctrl = all_controllers()[name]
     ref = _run(ctrl, "tsit5")
