@@ -121,9 +121,9 @@ def _run(ctrl, solver, t1=6.0, rtol=1e-10, q0=(0.4, -0.3), **kw):
 
 # KenCarp5 takes its implicit block from the law (``cl_gain``): checked on every law. Rodas5 takes
 # nothing from a law; what is a law's own there is its Jacobian pattern, checked for every law in the
-# default run and solved against the dense matrix for FSFB and OFBComposite (test_jacobian_structure,
-# the fewest and the most states): Rodas5 against Tsit5 on those two. All but FSFB with KenCarp5
-# behind slow (one compile each): the default run's time.
+# default run and solved against the dense matrix for FSFB and OFBComposite (test_jacobian_structure;
+# 21 and 48 states): Rodas5 against Tsit5 on those two. All but FSFB with KenCarp5 behind slow (one
+# compile each): the default run's time.
 AGREEMENT_CASES = ([("FSFB", "kencarp5")]
                    + [pytest.param(name, "kencarp5", marks=pytest.mark.slow)
                       for name in ("OFBGradient", "OFBComposite", "NoCL", "SlotineLi", "ICL")]
