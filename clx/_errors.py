@@ -3,6 +3,12 @@
 from __future__ import annotations
 
 
+def short_repr(value, limit: int = 120) -> str:
+    """``repr(value)``, cut to about ``limit`` characters (a message quotes a value, not a megabyte)."""
+    text = repr(value)
+    return text if len(text) <= limit else f"{text[:limit]}... ({len(text)} characters)"
+
+
 class ConfigError(ValueError):
     """An invalid experiment config. ``problems``: list of ``(dotted_path, message)``."""
 

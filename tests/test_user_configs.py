@@ -188,6 +188,11 @@ def test_manifest_and_resolved_config_record_the_user_file(folder, sigma_grid):
     assert resolved["controller"]["module"] == str(path)  # absolute: a generic `module:` scan finds it
     # the resolved config reloads from the results folder (resume) to the same experiment
     assert ex.load_config(out / "config.yaml").fingerprint() == manifest["fingerprint"]
+    # and resume checks it without importing the law: the recorded gains are complete
+    from clx.experiments._recorded import check_resumable, recorded_config
+
+    assert recorded_config(out).fingerprint(import_user_code=False) == manifest["fingerprint"]
+    check_resumable(out)
 
 
 def test_the_report_labels_the_user_law(sigma_grid):

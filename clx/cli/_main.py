@@ -7,15 +7,16 @@ import json
 import pathlib
 import sys
 import time
+import warnings
 
 import click
 import jax.numpy as jnp
 import numpy as np
-import yaml
 from tabulate import tabulate
 
 from ._bench import bench_command
-from .._errors import ConfigError, FolderBusy
+from .._errors import ConfigError, ConfigWarning, FolderBusy
+from .._yaml import read_yaml_file
 from ..experiments._jax_setup import prepare_jax, split_host_devices
 from ..experiments._loading import load_config
 from ..experiments._runner import WorkerFailed, resume as resume_folder, run_experiment
@@ -48,10 +49,18 @@ def _fail(err) -> None:
     sys.exit(2)
 
 
+def _format_warning(message, category, filename, lineno, line=None, _plain=warnings.formatwarning):
+    """A ``ConfigWarning`` is said on one line, without the internal source line of the warning."""
+    if issubclass(category, ConfigWarning):
+        return f"clx: warning: {message}\n"
+    return _plain(message, category, filename, lineno, line)
+
+
 @click.group()
 @click.version_option(package_name="clx")
 def main():
     """clx: adaptive controllers of Euler-Lagrange systems, simulated by the thousands."""
+    warnings.formatwarning = _format_warning
 
 
 def sample_size_text(accuracy: float, confidence: float) -> str:
@@ -129,7 +138,7 @@ def print_summary(out: pathlib.Path) -> None:
     click.echo(f"\nsuccess: {k} of {n} samples ({fraction}, 95% CI {ci})")
     stalled = manifest["counts_by_status"].get("max_steps", 0)
     if stalled:
-        solver = yaml.safe_load((out / "config.yaml").read_text())["solver"]
+        solver = read_yaml_file(out / "config.yaml")["solver"]
         click.echo(f"\n{stalled} of {n} samples stopped at max_steps ({solver['max_steps']}) on solver "
                    f"{solver['method']}: {max_steps_advice(solver['method'])}.")
     click.echo("")
@@ -158,10 +167,12 @@ def _exit_codes(out, bad_input: tuple, failed: tuple):
         sys.exit(130)
 
 
-def _run(config, out, overrides, progress, process_index, process_count, in_process=False, chunk_timeout=None):
+def _run(config, out, overrides, progress, process_index, process_count, in_process=False, chunk_timeout=None,
+         allow_modules=()):
     with _exit_codes(out, (ConfigError, FolderBusy), (WorkerFailed,)):
         if config is None:  # resume
-            folder = resume_folder(out, progress=progress, isolate=not in_process, chunk_timeout=chunk_timeout)
+            folder = resume_folder(out, progress=progress, isolate=not in_process, chunk_timeout=chunk_timeout,
+                                   allow_modules=allow_modules)
         else:
             folder = run_experiment(config, out, overrides=overrides, progress=progress, process_index=process_index,
                                     process_count=process_count, isolate=not in_process, chunk_timeout=chunk_timeout)
@@ -176,7 +187,7 @@ def _run_on_cluster(config, out, overrides, progress, cluster) -> pathlib.Path:
     from ..experiments._cluster import ChunksFailed, ClusterSpecError, run_cluster
 
     try:
-        with _exit_codes(out, (ConfigError, ClusterSpecError), (ChunksFailed,)):
+        with _exit_codes(out, (ConfigError, ClusterSpecError, FolderBusy), (ChunksFailed,)):
             return run_cluster(config, out, cluster=cluster, overrides=overrides, progress=progress)
     except ImportError as err:  # Dask is imported when the cluster starts
         _fail(f"--cluster needs Dask distributed: pip install 'clx[cluster]' ({err})")
@@ -215,14 +226,15 @@ def run(config, out, overrides, progress, process_index, process_count, in_proce
 @click.option("--progress/--no-progress", default=True)
 @click.option("--in-process", is_flag=True, help="compute in this process (default: a watched worker process)")
 @click.option("--chunk-timeout", type=float, default=None, metavar="SECONDS")
-def resume(folder, progress, in_process, chunk_timeout):
-    """Resume (or re-merge) the run in FOLDER from its own config.yaml (host devices as for run)."""
+@click.option("--allow-module", "allow_modules", multiple=True, type=click.Path(dir_okay=False), metavar="FILE",
+              help="import this user file of the config although it lies outside the original config's folder "
+                   "(a module file executes as Python); repeatable")
+def resume(folder, progress, in_process, chunk_timeout, allow_modules):
+    """Resume (or re-merge) the run in FOLDER from its own config.yaml (host devices as for run).
+    The recorded config and user files are checked before anything is imported."""
     _split_host_devices()
     _prepare_jax()
-    folder = pathlib.Path(folder)
-    if not (folder / "config.yaml").exists():
-        _fail(f"{folder} has no config.yaml: not a clx results folder")
-    _run(None, folder, (), progress, 0, 1, in_process, chunk_timeout)
+    _run(None, pathlib.Path(folder), (), progress, 0, 1, in_process, chunk_timeout, allow_modules)
 
 
 @main.command()

@@ -11,7 +11,7 @@ import warnings
 import numpy as np
 
 from ._registry import CONTROLLERS, DEFAULT_TRAJECTORY, SYSTEMS, TRAJECTORIES, load_from_file
-from .._errors import ConfigWarning
+from .._errors import ConfigWarning, short_repr
 from ._plants import check_plants
 from ._sampled import can_be_nonzero
 from ._schema import ExperimentConfig, gain_fields
@@ -216,7 +216,7 @@ def nonfinite_values(tree, prefix: str) -> list[tuple[str, str]]:
         elif isinstance(value, (dict, list, tuple)):
             found = nonfinite_values(value, path)
             if found and isinstance(tree, dict):
-                out.append((path, f"must be finite, got {value!r}"))
+                out.append((path, f"must be finite, got {short_repr(value)}"))
             elif found:
                 return found
     return out

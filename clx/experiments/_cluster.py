@@ -38,6 +38,7 @@ import platform
 import sys
 import time
 import uuid
+import warnings
 
 # The runner, in one place: the only functions of the experiment engine this module uses.
 from ._cache import cache_dir, enable_compilation_cache
@@ -46,10 +47,12 @@ from ._loading import load_config
 from ._manifest import peak_rss_mb
 from ._measure import batch_function, compile_batch
 from ._merge import merge_results
+from ._guard import folder_lock
 from ._runner import default_out, run_chunk, verify_chunks
 from ._sampling import make_plan
-from ..results._store import (atomic_write_text, chunk_done, chunk_path, discard_chunk, done_chunks, pending_chunks,
-                                prepare_folder, verify_chunk)
+from ..results._files import atomic_write_text
+from ..results._store import (chunk_done, chunk_path, discard_chunk, done_chunks, pending_chunks,
+                                prepare_folder, remove_stale_temporaries, verify_chunk)
 
 __all__ = ["ChunksFailed", "ClusterSpecError", "compute_chunk", "connect", "parse_cluster", "run_cluster"]
 
@@ -57,6 +60,7 @@ SCHEMES = ("tcp://", "tls://", "ucx://", "ws://", "wss://")
 SPEC_HELP = ("local:N (N >= 1 worker processes on this host), a scheduler address tcp://HOST:PORT "
              "(also tls://, ucx://, ws://, wss://), or file:PATH (a scheduler file of `dask scheduler --scheduler-file`)")
 COMPILE_WAIT_POLL_S = 5.0
+CONNECT_TIMEOUT_S = 30.0
 
 
 def _now() -> str:
@@ -120,16 +124,31 @@ def connect(cluster, *, retries: int = 2, dashboard_address: str | None = ":8787
             local = LocalCluster(n_workers=value, threads_per_worker=1, processes=True, env=worker_env(),
                                  dashboard_address=dashboard_address)
         client = Client(local)
-    elif kind == "file":
-        client = Client(scheduler_file=value)
     else:
-        client = Client(value)
+        client = _reach(Client, kind, value, cluster)
     try:
         yield client
     finally:
         client.close()
         if local is not None:
             local.close()
+
+
+def _reach(Client, kind: str, value: str, spec):
+    """A client of the running scheduler at ``value`` (an address, or a scheduler file that must
+    exist), or ``ClusterSpecError`` after ``CONNECT_TIMEOUT_S`` (Dask would otherwise wait forever
+    for a scheduler file to appear)."""
+    if kind == "file" and not os.path.isfile(value):
+        raise ClusterSpecError(f"--cluster {spec}: the scheduler file {value} does not exist (`dask scheduler "
+                               "--scheduler-file PATH` writes it)")
+    try:
+        if kind == "file":
+            return Client(scheduler_file=value, timeout=CONNECT_TIMEOUT_S)
+        return Client(value, timeout=CONNECT_TIMEOUT_S)
+    except (OSError, TimeoutError, ValueError) as err:
+        why = str(err).splitlines()[0][:200] if str(err) else type(err).__name__
+        raise ClusterSpecError(f"--cluster {spec}: cannot reach the scheduler within {CONNECT_TIMEOUT_S:.0f} s "
+                               f"({why})") from None
 
 
 # ----------------------------------------------------------------------------------------------
@@ -257,7 +276,9 @@ def compute_chunk(config: dict, out: str, c: int) -> dict:
         if verify_chunk(out, c) is None:
             return dict(_read_stats(out, c), already_done=True, compile_time_s=0.0)
         discard_chunk(out, c)  # its files do not match its index: computed again
-    cfg = load_config(config)
+    with warnings.catch_warnings():  # the client already said them, once
+        warnings.simplefilter("ignore")
+        cfg = load_config(config)
     key = (cfg.fingerprint(), out)
     if key not in _PLANS:
         while len(_PLANS) >= 4:
@@ -340,6 +361,14 @@ def run_cluster(config_or_path, out=None, *, cluster, overrides=(), progress: bo
     out = (pathlib.Path(out) if out is not None else default_out(config)).expanduser().resolve()
     plan = make_plan(config, out)
     prepare_folder(plan)
+    with folder_lock(out):  # the same lock as a local run: one run per folder, whichever path it takes
+        _run_locked(plan, cluster, progress, retries, task, dashboard_address)
+    return out
+
+
+def _run_locked(plan, cluster, progress, retries, task, dashboard_address) -> None:
+    config, out = plan.config, plan.out
+    remove_stale_temporaries(out)
     say = (lambda *a: print(*a, file=sys.stderr, flush=True)) if progress else (lambda *a: None)
     verify_chunks(out, sorted(done_chunks(out)), lambda line: print(line, file=sys.stderr, flush=True))
     todo = pending_chunks(plan)
@@ -383,4 +412,3 @@ def run_cluster(config_or_path, out=None, *, cluster, overrides=(), progress: bo
         raise ChunksFailed(out, failed)
     say("clx: merging results...")
     merge_results(plan, session)
-    return out

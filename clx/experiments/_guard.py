@@ -14,16 +14,19 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import errno
 import json
 import os
 import pathlib
 import platform
 import signal
+import stat
 import sys
 import threading
 import time
 
 from .._errors import FolderBusy, FolderError
+from ..results._files import read_record
 from ..results._store import LOCK_PREFIX, now
 
 try:
@@ -38,8 +41,8 @@ def _holders(out: pathlib.Path) -> str:
     found = []
     for f in sorted(out.glob(LOCK_PREFIX + "*")):
         try:
-            info = json.loads(f.read_text() or "{}")
-        except (OSError, ValueError):
+            info = read_record(f)
+        except (OSError, ValueError):  # empty, or not a lock file clx wrote
             continue
         if info:
             found.append(f"pid {info.get('pid')} on {info.get('host')} since {info.get('since')}"
@@ -49,10 +52,19 @@ def _holders(out: pathlib.Path) -> str:
 
 
 def _lock(path: pathlib.Path, mode: int, out: pathlib.Path) -> int:
+    """The open lock file ``path``, locked. It is written in place, so it must be clx's own: not a
+    link (``O_NOFOLLOW``), a regular file with no other name (a hard link to a user's file)."""
     try:
-        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+        fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_NONBLOCK | os.O_CLOEXEC, 0o644)
     except OSError as err:
-        raise FolderError([("--out", f"cannot write the lock file {path}: {err.strerror or err}")]) from None
+        why = ("it is a symbolic link (clx writes no file through a link: remove it)" if err.errno == errno.ELOOP
+               else err.strerror or str(err))
+        raise FolderError([("--out", f"cannot write the lock file {path}: {why}")]) from None
+    info = os.fstat(fd)
+    if not stat.S_ISREG(info.st_mode) or info.st_nlink != 1:
+        os.close(fd)
+        raise FolderError([("--out", f"cannot write the lock file {path}: it is not a regular file of its own "
+                                     f"({info.st_nlink} names); remove it")])
     try:
         fcntl.flock(fd, mode | fcntl.LOCK_NB)
     except BlockingIOError:

@@ -6,49 +6,18 @@ from __future__ import annotations
 import copy
 import inspect
 import pathlib
-import re
 import types
 import typing
 import warnings
 from typing import Annotated, Any
 
 import pydantic
-import yaml
 from pydantic import BaseModel
 
 from ._checks import check_semantics
-from .._errors import ConfigError
+from .._errors import ConfigError, short_repr
+from .._yaml import read_yaml, read_yaml_file
 from ._schema import ExperimentConfig
-
-
-class _UniqueKeyLoader(yaml.SafeLoader):
-    """Safe loader that refuses duplicate keys (PyYAML silently keeps the last one)."""
-
-
-def _construct_mapping(loader, node, deep=False):
-    mapping = {}
-    for key_node, value_node in node.value:
-        key = loader.construct_object(key_node, deep=deep)
-        if key in mapping:
-            raise yaml.constructor.ConstructorError(
-                None, None, f"duplicate key {key!r}", key_node.start_mark
-            )
-        mapping[key] = loader.construct_object(value_node, deep=deep)
-    return mapping
-
-
-_UniqueKeyLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _construct_mapping)
-# YAML 1.1 (PyYAML) reads 1e12 and 1e-6, without a dot, as strings; YAML 1.2 and every user read
-# them as numbers: so does clx.
-_UniqueKeyLoader.add_implicit_resolver(
-    "tag:yaml.org,2002:float", re.compile(r"^[-+]?[0-9][0-9_]*(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"), list("-+0123456789"))
-
-
-def read_yaml(text: str, source: str = "<string>"):
-    try:
-        return yaml.load(text, Loader=_UniqueKeyLoader)  # noqa: S506 (a SafeLoader subclass)
-    except yaml.YAMLError as err:
-        raise ConfigError([("", f"not valid YAML: {err}")], source) from None
 
 
 def parse_overrides(overrides) -> list[tuple[str, Any]]:
@@ -112,7 +81,7 @@ def _allowed_keys(loc: tuple) -> list[str] | None:
     return sorted(models[0].model_fields) if models else None
 
 
-def _format_pydantic(err: pydantic.ValidationError) -> list[tuple[str, str]]:
+def format_pydantic(err: pydantic.ValidationError) -> list[tuple[str, str]]:
     problems = []
     for e in err.errors():
         loc = tuple(e["loc"])
@@ -129,7 +98,7 @@ def _format_pydantic(err: pydantic.ValidationError) -> list[tuple[str, str]]:
         elif kind == "missing":
             msg = "required key is missing"
         elif kind not in ("value_error", "assertion_error"):
-            msg = f"{msg} (got {e.get('input')!r})"
+            msg = f"{msg} (got {short_repr(e.get('input'))})"
         for repeat in (f"{path}: ", f"{path} "):  # "stack.times: stack.times must ..." says the path once
             if path and msg.startswith(repeat):
                 msg = msg[len(repeat):]
@@ -183,7 +152,7 @@ def load_config(path_or_dict, overrides=(), *, base_dir=None, controller=None, t
     source = None
     if isinstance(path_or_dict, ExperimentConfig):
         raw = path_or_dict.to_dict()
-        base = pathlib.Path(base_dir or ".")
+        base = pathlib.Path(base_dir or path_or_dict._config_dir or ".")
         controller = controller if controller is not None else path_or_dict._controller_object
         trajectory = trajectory if trajectory is not None else path_or_dict._trajectory_object
     elif isinstance(path_or_dict, dict):
@@ -192,9 +161,7 @@ def load_config(path_or_dict, overrides=(), *, base_dir=None, controller=None, t
     else:
         p = pathlib.Path(path_or_dict)
         source = str(p)
-        if not p.is_file():
-            raise ConfigError([("", f"config file {str(p)!r} does not exist")], source)
-        raw = read_yaml(p.read_text(), source)
+        raw = read_yaml_file(p)
         base = pathlib.Path(base_dir) if base_dir else p.resolve().parent
     if not isinstance(raw, dict):
         raise ConfigError([("", f"a config is a mapping of sections, got {type(raw).__name__}")], source)
@@ -207,8 +174,9 @@ def load_config(path_or_dict, overrides=(), *, base_dir=None, controller=None, t
     try:
         config = ExperimentConfig.model_validate(raw)
         config._controller_object, config._trajectory_object = controller, trajectory
+        config._config_dir = str(base.resolve())
     except pydantic.ValidationError as err:
-        problems = _format_pydantic(err)
+        problems = format_pydantic(err)
         # report the remaining problems too: check the config without the offending keys
         pruned = copy.deepcopy(raw)
         for e in err.errors():

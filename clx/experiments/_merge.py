@@ -10,15 +10,14 @@ import pathlib
 import numpy as np
 import pandas as pd
 import xarray as xr
-import yaml
 
 from ..report._plots import write_plots
-from .._errors import ConfigError
 from ..results._histograms import QUANTILES, SIGNALS, histogram_quantiles
-from ._loading import load_config
 from ._manifest import build_manifest
+from ._recorded import recorded_config
 from ._schema import ExperimentConfig
-from ..results._store import atomic_write, atomic_write_text, chunk_path, done_chunks, read_summary, remove_stale_temporaries, write_summary
+from ..results._files import atomic_write_bytes, atomic_write_text, read_record, reading
+from ..results._store import chunk_path, done_chunks, read_summary, remove_stale_temporaries, write_summary
 
 
 def _summed_histograms(plan):
@@ -102,14 +101,17 @@ def merge_results(plan, session: dict | None = None) -> pathlib.Path:
     missing = [c for c in range(plan.n_chunks) if c not in done]
     if missing:
         raise RuntimeError(f"cannot merge {out}: chunks {missing[:10]}{'...' if len(missing) > 10 else ''} are missing")
-    write_summary(out, plan.n_chunks, plan.n_total)
-    table = read_summary(out)
-    counts, nmiss, trajs, chunk_stats = _summed_histograms(plan)
+    with reading(out, "the chunk files"):
+        write_summary(out, plan.n_chunks, plan.n_total)
+        table = read_summary(out)
+        counts, nmiss, trajs, chunk_stats = _summed_histograms(plan)
     ds = _timeseries(plan, counts, nmiss)
-    atomic_write(out / "timeseries.nc", lambda tmp: ds.to_netcdf(tmp, engine="h5netcdf"))
+    # built in memory, then written as bytes: HDF5 writing onto a full disk leaves handles that crash
+    # the interpreter at exit
+    atomic_write_bytes(out / "timeseries.nc", bytes(ds.to_netcdf(engine="h5netcdf")))
     if trajs:
         tds = _trajectories(plan, trajs, table)
-        atomic_write(out / "trajectories.nc", lambda tmp: tds.to_netcdf(tmp, engine="h5netcdf"))
+        atomic_write_bytes(out / "trajectories.nc", bytes(tds.to_netcdf(engine="h5netcdf")))
     if cfg.output.plots:
         write_plots(out, table, ds, cfg)
     manifest = build_manifest(plan, table, chunk_stats, session)
@@ -139,26 +141,16 @@ class Results:
 
 
 def load(folder) -> Results:
-    """Read a merged results folder (written by ``run`` / ``clx run``)."""
+    """Read a merged results folder (written by ``run`` / ``clx run``) as data: nothing in it is
+    imported or run (``config`` is the recorded config, validated against the schema only)."""
     folder = pathlib.Path(folder)
     for name in ("summary.parquet", "manifest.json", "timeseries.nc", "config.yaml"):
         if not (folder / name).exists():
             raise FileNotFoundError(f"{folder} has no {name}: not a finished clx results folder (`clx resume {folder}` "
                                     "finishes and merges a partial one)")
-    with xr.open_dataset(folder / "timeseries.nc", engine="h5netcdf") as ds:
+    with reading(folder, "timeseries.nc"), xr.open_dataset(folder / "timeseries.nc", engine="h5netcdf") as ds:
         timeseries = ds.load()
-    manifest = json.loads((folder / "manifest.json").read_text())
-    return Results(path=folder, table=read_summary(folder, columns=None), timeseries=timeseries,
-                   manifest=manifest, config=_recorded_config(folder, manifest))
-
-
-def _recorded_config(folder: pathlib.Path, manifest: dict) -> ExperimentConfig:
-    """The folder's resolved config, checked; one whose law or trajectory was a Python object
-    (``clx.experiments.run(..., controller=MyLaw)``) cannot be checked without that object, so
-    it is read as recorded."""
-    try:
-        return load_config(folder / "config.yaml")
-    except ConfigError:
-        if not any(rec.get("python_object") for rec in (manifest.get("user_code") or {}).values()):
-            raise
-        return ExperimentConfig.model_validate(yaml.safe_load((folder / "config.yaml").read_text()))
+    with reading(folder, "summary.parquet"):
+        table = read_summary(folder, columns=None)
+    return Results(path=folder, table=table, timeseries=timeseries, manifest=read_record(folder / "manifest.json"),
+                   config=recorded_config(folder))

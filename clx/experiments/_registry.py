@@ -5,9 +5,12 @@ Built-ins register themselves here; a user's own system comes from a Python file
 factory returning an ``AbstractSystem``.
 """
 
+import contextlib
 import importlib.util
 import pathlib
+import signal
 import sys
+import threading
 from collections.abc import Mapping
 
 from ..systems._arms import ThreeLinkPlanar, TwoLinkPlanar, TwoLinkVertical
@@ -49,16 +52,53 @@ def register(table: dict, name: str, obj) -> None:
     table[name] = obj
 
 
+IMPORT_TIMEOUT_S = 120.0  # a user file that has not finished importing by then waits for something
+
+
+class _TimedOut(BaseException):
+    pass
+
+
+@contextlib.contextmanager
+def _time_limit(seconds: float):
+    """Raise ``_TimedOut`` in this thread after ``seconds`` (the main thread only: signals)."""
+    if threading.current_thread() is not threading.main_thread() or not hasattr(signal, "setitimer"):
+        yield
+        return
+
+    def alarm(signum, frame):
+        raise _TimedOut
+
+    previous = signal.signal(signal.SIGALRM, alarm)
+    signal.setitimer(signal.ITIMER_REAL, seconds)
+    try:
+        yield
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, previous)
+
+
 def load_from_file(path: str | pathlib.Path, name: str):
-    """Import attribute ``name`` from the Python file at ``path``."""
+    """Import attribute ``name`` from the Python file at ``path`` (which runs it: a user file is
+    code). An import that calls ``sys.exit`` or takes over ``IMPORT_TIMEOUT_S`` is a ValueError."""
     path = pathlib.Path(path)
     if not path.is_file():
-        raise ValueError(f"module file {str(path)!r} does not exist")
+        raise ValueError(f"module file {str(path)!r} does not exist" if not path.exists() else
+                         f"module file {str(path)!r} is not a regular file")
     module_name = f"clx_user_{path.stem}_{abs(hash(str(path.resolve())))}"
     spec = importlib.util.spec_from_file_location(module_name, path)
     module = importlib.util.module_from_spec(spec)
     sys.modules[module_name] = module
-    spec.loader.exec_module(module)
+    try:
+        with _time_limit(IMPORT_TIMEOUT_S):
+            spec.loader.exec_module(module)
+    except _TimedOut:
+        sys.modules.pop(module_name, None)
+        raise ValueError(f"importing {str(path)!r} did not finish within {IMPORT_TIMEOUT_S:g} s (does the file wait "
+                         "for something when imported?)") from None
+    except SystemExit as err:
+        sys.modules.pop(module_name, None)
+        raise ValueError(f"{str(path)!r} called sys.exit({err.code!r}) while being imported") from None
     if not hasattr(module, name):
         public = sorted(k for k in vars(module) if not k.startswith("_"))
         raise ValueError(f"{str(path)!r} defines no {name!r}; it defines {public}")

@@ -28,10 +28,12 @@ from ._loading import load_config
 from ._manifest import peak_rss_mb
 from ._measure import compile_batch, measure_chunk
 from ._merge import merge_results
+from ._recorded import check_resumable
 from ._sampling import Plan, make_plan
 from ._schema import ExperimentConfig
-from ..results._store import (chunk_path, discard_chunk, done_chunks, now, pending_chunks, prepare_folder, verify_chunk,
-                    write_chunk, write_session)
+from .._errors import ConfigError, FolderError
+from ..results._store import (chunk_path, discard_chunk, done_chunks, now, pending_chunks, prepare_folder,
+                              remove_stale_temporaries, verify_chunk, write_chunk, write_session)
 
 
 def run_chunk(plan: Plan, c: int, *, executor=None) -> dict:
@@ -75,6 +77,8 @@ def _worker_main(config_dict, out, process_index, process_count, queue, parent_p
                 time.sleep(10**6)
             queue.put(("chunk", run_chunk(plan, c)))
         queue.put(("done", peak_rss_mb()))
+    except ConfigError as err:  # a refusal (a full disk, a folder that is not clx's): said as such
+        queue.put(("refused", err.problems))
     except BaseException:  # noqa: BLE001 (everything goes back to the supervisor)
         queue.put(("error", traceback.format_exc()))
 
@@ -171,6 +175,9 @@ def _supervise(plan: Plan, process_index, process_count, *, say, bar, chunk_time
                 elif kind == "error":
                     proc.join()
                     raise WorkerFailed(f"the worker failed:\n{value}")
+                elif kind == "refused":
+                    proc.join()
+                    raise FolderError(value)
         finally:
             if proc.is_alive():
                 proc.kill()
@@ -260,6 +267,8 @@ def run_experiment(config_or_path, out=None, *, overrides=(), progress=True, pro
     prepare_folder(plan)
     say, tell = _messages(progress)
     with folder_lock(out, process_index, process_count):
+        if process_count == 1:  # no other process writes the folder now
+            remove_stale_temporaries(out)
         _run_locked(plan, say, tell, process_index, process_count, executor, isolate, chunk_timeout,
                     stall_timeout, progress)
     return out
@@ -337,10 +346,15 @@ def _compute(plan, todo, session, say, process_index, process_count, executor, i
         write_session(out, session, process_index)
 
 
-def resume(folder, *, progress=True, isolate: bool = False, chunk_timeout: float | None = None) -> pathlib.Path:
-    """Resume (or re-merge, computing nothing) the run in ``folder`` from its own config.yaml."""
+def resume(folder, *, progress=True, isolate: bool = False, chunk_timeout: float | None = None,
+           allow_modules=()) -> pathlib.Path:
+    """Resume (or re-merge, computing nothing) the run in ``folder`` from its own config.yaml,
+    after ``recorded.check_resumable`` (nothing is imported before it passes; ``allow_modules``:
+    user files the caller names explicitly, which may then lie anywhere)."""
     folder = pathlib.Path(folder)
-    if not (folder / "config.yaml").exists():
-        raise FileNotFoundError(f"{folder} has no config.yaml: not a clx results folder")
+    for name in ("config.yaml", "plan.json"):
+        if not (folder / name).exists():
+            raise FolderError([("", f"{folder} has no {name}: not a clx results folder")])
+    check_resumable(folder, allow_modules)
     return run_experiment(folder / "config.yaml", folder, progress=progress, isolate=isolate,
                           chunk_timeout=chunk_timeout)

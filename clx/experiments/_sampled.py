@@ -22,6 +22,8 @@ from typing import Annotated, Any
 import numpy as np
 from pydantic import BeforeValidator, PlainSerializer
 
+from .._errors import short_repr
+
 RANDOM_KINDS = ("uniform", "log_uniform", "normal", "relative_uniform", "relative_normal", "choice")
 ALL_KINDS = RANDOM_KINDS + ("grid",)
 _FORMS = (
@@ -93,15 +95,15 @@ def plain_data(x):
 
 def as_number(x, what: str) -> float:
     if isinstance(x, bool) or x is None:
-        raise ValueError(f"{what} must be a number, got {x!r}")
+        raise ValueError(f"{what} must be a number, got {short_repr(x)}")
     if isinstance(x, str):
         try:
             return float(x)  # YAML 1.1 reads 1e-6 (no dot) as a string
         except ValueError:
-            raise ValueError(f"{what} must be a number, got {x!r}") from None
+            raise ValueError(f"{what} must be a number, got {short_repr(x)}") from None
     if isinstance(x, (int, float, np.integer, np.floating)):
         return float(x)
-    raise ValueError(f"{what} must be a number, got {type(x).__name__} {x!r}")
+    raise ValueError(f"{what} must be a number, got {type(x).__name__} {short_repr(x)}")
 
 
 def as_array(x, what: str) -> np.ndarray:
@@ -111,14 +113,14 @@ def as_array(x, what: str) -> np.ndarray:
             raise ValueError(f"{what} must not be an empty list")
         rows = [as_array(v, what) for v in x]
         if any(r.shape != rows[0].shape for r in rows):
-            raise ValueError(f"{what} is a ragged list: {x!r}")
+            raise ValueError(f"{what} is a ragged list: {short_repr(x)}")
         if rows[0].ndim >= 2:
-            raise ValueError(f"{what} nests too deep (at most a matrix): {x!r}")
+            raise ValueError(f"{what} nests too deep (at most a matrix): {short_repr(x)}")
         out = np.stack(rows)
     else:
         out = np.asarray(as_number(x, what), float)
     if not np.all(np.isfinite(out)):
-        raise ValueError(f"{what} must be finite, got {x!r}")
+        raise ValueError(f"{what} must be finite, got {short_repr(x)}")
     return out
 
 
@@ -126,10 +128,10 @@ def _pair(x, kind: str) -> tuple[np.ndarray, np.ndarray]:
     if isinstance(x, dict):
         keys = {"uniform": ("low", "high"), "log_uniform": ("low", "high"), "normal": ("mean", "std")}[kind]
         if set(x) != set(keys):
-            raise ValueError(f"{kind} takes [{keys[0]}, {keys[1]}] or {{{keys[0]}: .., {keys[1]}: ..}}, got {x!r}")
+            raise ValueError(f"{kind} takes [{keys[0]}, {keys[1]}] or {{{keys[0]}: .., {keys[1]}: ..}}, got {short_repr(x)}")
         x = [x[keys[0]], x[keys[1]]]
     if not isinstance(x, (list, tuple)) or len(x) != 2:
-        raise ValueError(f"{kind} takes a list of two entries, got {x!r}")
+        raise ValueError(f"{kind} takes a list of two entries, got {short_repr(x)}")
     a, b = as_array(x[0], kind), as_array(x[1], kind)
     try:
         np.broadcast_shapes(a.shape, b.shape)

@@ -7,13 +7,13 @@ Schema (defaults in brackets)::
 
     name: str                                  required; names the default output folder
     description: str                           [""]
-    seed: int >= 0                             [0]
+    seed: int in [0, 2^63 - 1]                 [0] (jax.random.PRNGKey's int64)
     n_samples: int > 0                         required; samples PER GRID POINT, or
                {accuracy: eps, confidence: 1 - delta}  the Chernoff/Hoeffding count
                                                ceil(ln(2/delta) / (2 eps^2)) (clx.stats.chernoff_sample_size);
                                                the resolved config records the count as n_samples
                                                and the request as n_samples_request
-    chunk_size: int > 0                        [min(1024, total samples)]
+    chunk_size: int > 0                        [1024], capped at the total samples (grid points x n_samples)
     t1: float > 0                              required (seconds)
     system:     {name: str, module: file.py, <overrides of the system, e.g. theta: [...]>}
                 name: a registered system (clx.experiments._registry.SYSTEMS), or with ``module`` the class /
@@ -68,7 +68,7 @@ from ..stacks._stack import Refresh, Stack
 from ._sampled import Sampled, plain_data
 from ._sections import (ControllerConfig, LinspaceTimes, OutputConfig, PerturbationConfig, SampleSizeRequest,
                        SamplingConfig, SolverConfig, StackConfig, Strict, SuccessConfig, SystemConfig, TrajectoryConfig,
-                       perturbation_entries, request_problem, resolve_n_samples)
+                       not_a_bool, perturbation_entries, request_problem, resolve_n_samples)
 from . import _user_sections as user_sections
 
 
@@ -81,15 +81,16 @@ def _check_name(name: str) -> str:
 
 
 SAFE_NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.\-]*")
+MAX_SEED = 2**63 - 1  # jax.random.PRNGKey takes an int64
 
 
 class ExperimentConfig(Strict):
     name: Annotated[str, AfterValidator(_check_name)] = Field(min_length=1)
     description: str = ""
-    seed: int = Field(0, ge=0)
+    seed: Annotated[int, BeforeValidator(not_a_bool)] = Field(0, ge=0, le=MAX_SEED)
     n_samples: Annotated[int, BeforeValidator(resolve_n_samples)] = Field(gt=0)
     n_samples_request: SampleSizeRequest | None = None
-    chunk_size: int | None = Field(None, gt=0)
+    chunk_size: Annotated[int | None, BeforeValidator(not_a_bool)] = Field(None, gt=0)
     t1: float = Field(gt=0)
     system: SystemConfig
     trajectory: TrajectoryConfig = Field(default_factory=TrajectoryConfig)
@@ -102,6 +103,9 @@ class ExperimentConfig(Strict):
     # A law / trajectory given as a Python object (a notebook cell) instead of a file or a name.
     _controller_object: Any = PrivateAttr(default=None)
     _trajectory_object: Any = PrivateAttr(default=None)
+    # The folder its relative ``module:`` paths were resolved against (recorded in plan.json:
+    # a resume imports only files inside it unless told otherwise).
+    _config_dir: str | None = PrivateAttr(default=None)
     perturbation: PerturbationConfig | None = None
 
     @model_validator(mode="before")
@@ -145,7 +149,9 @@ class ExperimentConfig(Strict):
 
     @property
     def resolved_chunk_size(self) -> int:
-        return self.chunk_size if self.chunk_size is not None else min(1024, self.n_total)
+        """``chunk_size`` (default 1024), at most the run's samples: a larger chunk would only
+        simulate padding."""
+        return min(self.chunk_size if self.chunk_size is not None else 1024, self.n_total)
 
     @property
     def n_chunks(self) -> int:
@@ -183,8 +189,10 @@ class ExperimentConfig(Strict):
     def fixed_gains(self) -> dict[str, np.ndarray]:
         return {k: v.params[0] for k, v in self.controller.gains.items() if v.kind == "fixed"}
 
-    def to_dict(self) -> dict:
-        """The resolved config: plain YAML-able data with defaults filled in (gains included)."""
+    def to_dict(self, import_user_code: bool = True) -> dict:
+        """The resolved config: plain YAML-able data with defaults filled in (gains included;
+        ``import_user_code=False``: a user law's default gains are not looked up, as in a folder's
+        recorded config.yaml, where they are already filled in)."""
         d = self.model_dump(mode="python")
         d = plain_data(d)
         if isinstance(self.stack.times, LinspaceTimes):
@@ -203,18 +211,19 @@ class ExperimentConfig(Strict):
             d.pop("n_samples_request", None)
         if d.get("perturbation", 0) is None:
             d.pop("perturbation")  # no section: the exact loop, and the fingerprint of a config without it
-        try:
-            d["controller"]["gains"] = {**_default_gains(self.controller_class()), **d["controller"]["gains"]}
-        except Exception:  # a controller without introspectable defaults: keep what was given
-            pass
+        if import_user_code or not user_sections.is_user_controller(self):
+            try:
+                d["controller"]["gains"] = {**_default_gains(self.controller_class()), **d["controller"]["gains"]}
+            except Exception:  # a controller without introspectable defaults: keep what was given
+                pass
         return d
 
     def to_yaml(self) -> str:
         return yaml.safe_dump(self.to_dict(), sort_keys=False, default_flow_style=None, width=100)
 
-    def fingerprint(self) -> str:
-        """Hash of everything that determines the results (the resolved config)."""
-        d = self.to_dict()
+    def fingerprint(self, import_user_code: bool = True) -> str:
+        """Hash of everything that determines the results (the resolved config; see ``to_dict``)."""
+        d = self.to_dict(import_user_code)
         d.pop("description", None)
         d.pop("n_samples_request", None)  # the count it resolved to is n_samples
         d["output"].pop("plots", None)

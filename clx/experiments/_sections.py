@@ -156,9 +156,17 @@ def request_problem(raw: dict) -> str | None:
     return None
 
 
+def not_a_bool(raw):
+    """A count or a seed given as ``true``/``false`` is refused (pydantic would read it as 1/0)."""
+    if isinstance(raw, bool):
+        raise ValueError(f"is {str(raw).lower()}, not a number")
+    return raw
+
+
 def resolve_n_samples(raw):
     """A sample-size request resolves to its Chernoff/Hoeffding count; anything else is left to
     the ``int > 0`` check."""
+    not_a_bool(raw)
     if isinstance(raw, dict):
         problem = request_problem(raw)
         if problem:

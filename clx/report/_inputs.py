@@ -22,15 +22,16 @@ facts; a folder without its chunks is rerun with ``clx run DIR/config.yaml --out
 from __future__ import annotations
 
 import dataclasses
-import json
 import pathlib
 
 import numpy as np
 import pandas as pd
 import xarray as xr
-import yaml
 
 from . import _verdicts as V
+from .._errors import FolderError
+from .._yaml import read_yaml_file
+from ..results._files import read_record, reading
 
 SIDE_CAR = "clx_experiment.json"
 
@@ -248,20 +249,50 @@ def incomplete_message(path: pathlib.Path) -> str:
 
 
 def load_folder(path) -> Folder:
+    """A results folder's recorded files, read as data (``FolderError`` naming the folder and file
+    for one that is not what clx wrote)."""
     path = pathlib.Path(path)
     if not (path / "manifest.json").exists():
         raise MissingFactsError(incomplete_message(path))
-    config = yaml.safe_load((path / "config.yaml").read_text())
-    manifest = json.loads((path / "manifest.json").read_text()) if (path / "manifest.json").exists() else {}
+    config = read_yaml_file(path / "config.yaml", "the folder's config.yaml")
+    manifest = read_record(path / "manifest.json")
+    if not isinstance(config, dict):
+        raise FolderError([("", f"{path}: config.yaml holds a {type(config).__name__}, not a config")])
+    with reading(path, "summary.parquet"):
+        summary = pd.read_parquet(path / "summary.parquet")
+    check_summary(path, summary, manifest)
     facts = read_facts(path, manifest)
-    df = prepare(pd.read_parquet(path / "summary.parquet"), config, facts)
-    meta = infer_meta(config, facts[0].get("theorem"), path)
+    with reading(path, "manifest.json and config.yaml"):
+        df = prepare(summary, config, facts)
+        meta = infer_meta(config, facts[0].get("theorem"), path)
     if (path / SIDE_CAR).exists():
-        meta.update(json.loads((path / SIDE_CAR).read_text()))
-    ts = xr.load_dataset(path / "timeseries.nc", engine="h5netcdf") if (path / "timeseries.nc").exists() else None
-    traj = xr.load_dataset(path / "trajectories.nc", engine="h5netcdf") if (path / "trajectories.nc").exists() else None
-    add_stall_columns(df, traj, ts)
+        meta.update(read_record(path / SIDE_CAR))
+    with reading(path, "timeseries.nc"):
+        ts = xr.load_dataset(path / "timeseries.nc", engine="h5netcdf") if (path / "timeseries.nc").exists() else None
+    with reading(path, "trajectories.nc"):
+        traj = xr.load_dataset(path / "trajectories.nc", engine="h5netcdf") if (path / "trajectories.nc").exists() else None
+        add_stall_columns(df, traj, ts)
     return Folder(path=path, config=config, manifest=manifest, facts=facts, df=df, meta=meta, ts=ts, traj=traj)
+
+
+SUMMARY_COLUMNS = ("sample", "status", "success")
+
+
+def check_summary(path: pathlib.Path, summary: pd.DataFrame, manifest: dict) -> None:
+    """summary.parquet must be the merge of the folder's chunks: the columns the report reads, and
+    as many rows as the manifest and the chunk indexes say (``FolderError`` otherwise)."""
+    missing = [c for c in SUMMARY_COLUMNS if c not in summary.columns]
+    if missing:
+        raise FolderError([("", f"{path}: summary.parquet has no column {missing[0]!r}; it is not what clx merged "
+                                "(`clx resume` merges the chunks again)")])
+    indexed = [read_record(f).get("rows") for f in sorted((path / "chunks").glob("chunk-*.json"))]
+    counts = {"manifest.json": manifest.get("n_samples_total")}
+    if indexed:
+        counts["the chunk indexes"] = sum(r for r in indexed if isinstance(r, int))
+    for source, n in counts.items():
+        if n != len(summary):
+            raise FolderError([("", f"{path}: summary.parquet has {len(summary)} rows, {source} say {n!r}; it is not "
+                                    "the merge of this folder's chunks (`clx resume` merges them again)")])
 
 
 def load_folders(dirs) -> list[Folder]:

@@ -16,7 +16,6 @@ Nothing here imports the runner: the pooled sweep envelopes read the store's his
 from __future__ import annotations
 
 import math
-import os
 import pathlib
 
 import numpy as np
@@ -25,6 +24,7 @@ from matplotlib.figure import Figure
 from . import _verdicts as V
 from . import _verdicts_region as VR
 from ..results._histograms import histogram_quantiles
+from ..results._files import atomic_write
 
 PLOT_FILES = ("rates.png", "envelope_e.png", "envelope_theta_tilde.png", "envelope_y.png", "final_error.png")
 SWEEP_PLOT = "success_map.png"
@@ -39,9 +39,7 @@ def _subplots(*args, **kwargs):
 
 
 def _save(fig, path: pathlib.Path) -> None:
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}.png")
-    fig.savefig(tmp, dpi=110, bbox_inches="tight")
-    os.replace(tmp, path)
+    atomic_write(path, lambda tmp: fig.savefig(tmp, format="png", dpi=110, bbox_inches="tight"))
 
 
 def _finite(x) -> np.ndarray:

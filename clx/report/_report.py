@@ -16,6 +16,7 @@ import pathlib
 import click
 
 from . import _sections as S
+from .._errors import ConfigError
 from ._inputs import MissingFactsError, load_folders
 from ._robustness import robustness, what_holds
 from ._stack_sections import stack
@@ -60,8 +61,10 @@ def report_command(dirs, out):
     """Verdicts on the paper's claims from results folders DIRS (each a results folder or a parent of some)."""
     try:
         path = report(dirs, out)
-    except (FileNotFoundError, MissingFactsError) as err:
-        raise click.ClickException(str(err)) from err
+    except (FileNotFoundError, MissingFactsError, ConfigError) as err:
+        raise click.ClickException(str(err)) from None
+    except OSError as err:  # the report or its figures cannot be written
+        raise click.ClickException(f"cannot write the report: {err.strerror or err} ({err.filename or out})") from None
     text = path.read_text()
     n = sum(1 for line in text.splitlines() if line.startswith("Verdict: "))
     click.echo(f"wrote {path} ({n} verdicts)")

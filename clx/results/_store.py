@@ -17,6 +17,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import datetime
 import hashlib
 import json
@@ -30,7 +31,9 @@ import numpy as np
 import pandas as pd
 import pyarrow.parquet as pq
 
-from .._errors import FolderError
+from .._errors import ConfigError, FolderError
+from .._yaml import read_yaml_file
+from ._files import TMP_MARK, atomic_write, atomic_write_text, read_record
 
 # Columns the plots and the printed summary read back (the rest stays on disk).
 PLOT_COLUMNS = ("sample", "grid_point", "status", "success", "e_final", "theta_tilde_final", "rate_e", "rate_theta",
@@ -39,27 +42,6 @@ PLOT_COLUMNS = ("sample", "grid_point", "status", "success", "e_final", "theta_t
 
 def now() -> str:
     return datetime.datetime.now().astimezone().isoformat(timespec="seconds")
-
-
-def _tmp(path: pathlib.Path) -> pathlib.Path:
-    return path.with_name(f".{path.name}.tmp-{os.getpid()}")
-
-
-def atomic_write(path: pathlib.Path, writer) -> None:
-    """``writer(tmp_path)`` writes the file, which then replaces ``path`` in one step."""
-    tmp = _tmp(path)
-    writer(tmp)
-    os.replace(tmp, path)
-
-
-def atomic_write_text(path: pathlib.Path, text: str) -> None:
-    def write(tmp):
-        with open(tmp, "wb") as f:
-            f.write(text.encode())
-            f.flush()
-            os.fsync(f.fileno())
-
-    atomic_write(path, write)
 
 
 def chunk_path(out, c: int, ext: str) -> pathlib.Path:
@@ -141,15 +123,18 @@ def _digest(path: pathlib.Path) -> dict:
 def verify_chunk(out, c: int) -> str | None:
     """What is wrong with finished chunk ``c`` (None: both files match their index)."""
     try:
-        index = json.loads(chunk_path(out, c, "json").read_text())
-        files = index["files"]
-    except (OSError, ValueError, KeyError, TypeError) as err:
+        files = read_record(chunk_path(out, c, "json"))["files"]
+    except (ValueError, KeyError) as err:
         return f"its index is unreadable ({type(err).__name__})"
+    if not isinstance(files, dict) or not all(isinstance(files.get(ext), dict) for ext in ("npz", "parquet")):
+        return "its index is unreadable (no size and sha256 per file)"
     for ext in ("npz", "parquet"):
         path = chunk_path(out, c, ext)
         if not path.exists():
             return f"{path.name} is missing"
-        want = files.get(ext, {})
+        if path.is_symlink() or not path.is_file():  # a link or a device: never read through
+            return f"{path.name} is not a regular file"
+        want = files[ext]
         if path.stat().st_size != want.get("size"):
             return f"{path.name} has {path.stat().st_size} bytes, its index says {want.get('size')}"
         if _digest(path)["sha256"] != want.get("sha256"):
@@ -165,7 +150,10 @@ def discard_chunk(out, c: int) -> None:
 
 def write_chunk(out, c: int, table: pd.DataFrame, arrays: dict, stats: dict) -> None:
     """Chunk ``c``'s files: the npz (arrays and the stats as JSON), then the parquet (rows)."""
-    (pathlib.Path(out) / "chunks").mkdir(parents=True, exist_ok=True)
+    chunks = pathlib.Path(out) / "chunks"
+    if chunks.is_symlink():
+        raise FolderError([("--out", f"{chunks} is a symbolic link; clx writes chunks only inside the folder")])
+    chunks.mkdir(parents=True, exist_ok=True)
     arrays = {**arrays, "stats": np.array(json.dumps(stats))}
 
     def write_npz(tmp):
@@ -186,6 +174,7 @@ def folder_plan_info(plan) -> dict:
 
 
 LOCK_PREFIX = ".clx-lock"  # lock files of ``guard.folder_lock`` (not results)
+FOLDERS = ("chunks", "sessions", "plots")  # written into: never a link
 ROW_BYTES_PER_VALUE = 8
 
 
@@ -206,18 +195,22 @@ def _differing_keys(old, new, prefix="") -> list[str]:
 
 
 def _mismatch_problems(out: pathlib.Path, plan, old: dict, info: dict) -> list[tuple[str, str]]:
-    import yaml
-
+    if old.get("fingerprint") == info["fingerprint"]:  # the same config, another chunking (e.g. an edited plan.json)
+        return [(key, f"differs: {info[key]!r} here, {old.get(key)!r} in {out}/plan.json")
+                for key in info if old.get(key) != info[key]]
     head = (f"{out} holds results of another experiment (fingerprint {old.get('fingerprint')}, this config: "
             f"{info['fingerprint']}); use another --out, or the config that made it")
     try:
-        old_cfg = yaml.safe_load((out / "config.yaml").read_text())
-    except (OSError, yaml.YAMLError):
+        old_cfg = read_yaml_file(out / "config.yaml")
+    except ConfigError:
+        return [("", head)]
+    if not isinstance(old_cfg, dict):
         return [("", head)]
     new_cfg = plan.config.to_dict()
     for d in (old_cfg, new_cfg):
         d.pop("description", None)
-        d.get("output", {}).pop("plots", None)
+        if isinstance(d.get("output"), dict):
+            d["output"].pop("plots", None)
     keys = _differing_keys(old_cfg, new_cfg)
     problems = [(k, f"differs: {_get(new_cfg, k)!r} here, {_get(old_cfg, k)!r} in the folder") for k in keys[:12]]
     return [("", head)] + problems
@@ -229,7 +222,7 @@ def _get(tree, dotted: str):
     return tree
 
 
-def _changed_files(old: dict, new: dict) -> list[tuple[str, str]]:
+def changed_files(old: dict, new: dict) -> list[tuple[str, str]]:
     problems = []
     for key in sorted(set(old) | set(new)):
         a, b = old.get(key), new.get(key)
@@ -250,14 +243,19 @@ def prepare_folder(plan) -> None:
     plan_file = out / "plan.json"
     try:
         if plan_file.exists():
-            old = json.loads(plan_file.read_text())
+            old = read_record(plan_file)
             old_files = old.pop("user_files", None)
+            old.pop("config_dir", None)
             if old != info:
                 raise FolderError(_mismatch_problems(out, plan, old, info))
             if old_files is not None and old_files != files:
-                raise FolderError(_changed_files(old_files, files))
+                raise FolderError(changed_files(old_files, files))
         elif out.is_dir() and any(not p.name.startswith(LOCK_PREFIX) for p in out.iterdir()):
             raise FolderError([("", f"{out} exists, is not empty and is not a clx results folder; use another --out")])
+        linked = [name for name in FOLDERS if (out / name).is_symlink()]
+        if linked:
+            raise FolderError([("--out", f"{out / linked[0]} is a symbolic link; clx writes a results folder's files "
+                                         "only inside it: remove the link")])
         (out / "chunks").mkdir(parents=True, exist_ok=True)
         (out / "sessions").mkdir(exist_ok=True)
         free = shutil.disk_usage(out).free
@@ -267,7 +265,8 @@ def prepare_folder(plan) -> None:
                                              f"({2 * ROW_BYTES_PER_VALUE * (16 + plan.n + 2 * plan.p)} bytes per "
                                              f"sample), the disk of {out} has {free / 1e9:.3g} GB free")])
         if not plan_file.exists():
-            atomic_write_text(plan_file, json.dumps({**info, "user_files": files}, indent=2))
+            atomic_write_text(plan_file, json.dumps({**info, "user_files": files, "config_dir": plan.config._config_dir},
+                                                    indent=2))
         atomic_write_text(out / "config.yaml", plan.config.to_yaml())
     except OSError as err:
         raise FolderError([("--out", f"cannot create or write the results folder {out}: "
@@ -283,8 +282,8 @@ def read_sessions(out) -> list[dict]:
     sessions = []
     for f in sorted((pathlib.Path(out) / "sessions").glob("*.json")):
         try:
-            sessions.append(json.loads(f.read_text()))
-        except (OSError, json.JSONDecodeError):
+            sessions.append(read_record(f))
+        except ValueError:  # not a session clx wrote
             pass
     return sessions
 
@@ -292,33 +291,32 @@ def read_sessions(out) -> list[dict]:
 def write_summary(out: pathlib.Path, n_chunks: int, n_total: int) -> None:
     """Stream the chunk tables, in chunk order (= sample order), into summary.parquet; check that
     they hold samples 0..n_total-1 exactly once. Memory: one chunk at a time."""
-    tmp = _tmp(out / "summary.parquet")
-    writer, schema, expect = None, None, 0
-    try:
-        for c in range(n_chunks):
-            t = pq.read_table(chunk_path(out, c, "parquet"))
-            if schema is None:
-                schema = t.schema.remove_metadata()
-                writer = pq.ParquetWriter(tmp, schema)
-            t = t.replace_schema_metadata(None)
-            if t.schema != schema:
-                t = t.cast(schema)
-            samples = t.column("sample").to_numpy()
-            if not np.array_equal(samples, np.arange(expect, expect + len(samples))):
-                raise RuntimeError(f"chunk {c} of {out} holds samples {samples[:3].tolist()}..., expected "
-                                   f"{expect}..: chunk files do not hold samples 0..{n_total - 1} exactly once")
-            expect += len(samples)
-            writer.write_table(t)
-    except BaseException:
-        if writer is not None:
-            writer.close()
-        tmp.unlink(missing_ok=True)
-        raise
-    writer.close()
-    if expect != n_total:
-        tmp.unlink(missing_ok=True)
-        raise RuntimeError(f"chunk files of {out} hold {expect} samples, expected {n_total}")
-    os.replace(tmp, out / "summary.parquet")
+
+    def write(tmp):
+        schema, expect = None, 0
+        writer = None
+        try:
+            for c in range(n_chunks):
+                t = pq.read_table(chunk_path(out, c, "parquet"))
+                if schema is None:
+                    schema = t.schema.remove_metadata()
+                    writer = pq.ParquetWriter(tmp, schema)
+                t = t.replace_schema_metadata(None)
+                if t.schema != schema:
+                    t = t.cast(schema)
+                samples = t.column("sample").to_numpy()
+                if not np.array_equal(samples, np.arange(expect, expect + len(samples))):
+                    raise FolderError([("", f"chunk {c} of {out} holds samples {samples[:3].tolist()}..., expected "
+                                            f"{expect}..: chunk files do not hold samples 0..{n_total - 1} exactly once")])
+                expect += len(samples)
+                writer.write_table(t)
+        finally:
+            if writer is not None:
+                writer.close()
+        if expect != n_total:
+            raise FolderError([("", f"chunk files of {out} hold {expect} samples, expected {n_total}")])
+
+    atomic_write(out / "summary.parquet", write)
 
 
 def read_summary(out, columns=PLOT_COLUMNS) -> pd.DataFrame:
@@ -335,8 +333,12 @@ def summary_columns(out) -> list[str]:
 
 
 def remove_stale_temporaries(out) -> None:
-    for stale in (pathlib.Path(out) / "chunks").glob(".*.tmp-*"):
-        try:
-            stale.unlink()
-        except OSError:
-            pass
+    """Remove the temporary files (``.NAME.tmp-PID``) a killed or failed run left in the folder, its
+    ``chunks/`` and ``plots/``: call it only while no other process writes the folder."""
+    out = pathlib.Path(out)
+    for where in (out, out / "chunks", out / "plots"):
+        if where.is_symlink():
+            continue
+        for stale in where.glob(f".*{TMP_MARK}*"):
+            with contextlib.suppress(OSError):
+                stale.unlink()
