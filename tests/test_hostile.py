@@ -393,6 +393,38 @@ def test_stale_temporaries_are_removed_by_the_next_run(folder):
     assert not any(p.exists() for p in stale)
 
 
+# ---- 8. numerics: a NaN is a divergence, and the step-limit advice follows the evidence ------------------
+
+class NaNTarget(clx.trajectories.AbstractTrajectory):
+    """A desired trajectory that turns NaN after 0.05 s (so the torque does)."""
+
+    def position(self, t):
+        import jax.numpy as jnp
+
+        return jnp.where(t > 0.05, jnp.nan, 0.1 * jnp.sin(t) * jnp.ones(2))
+
+
+def test_a_nan_torque_is_diverged_not_max_steps():
+    import jax.numpy as jnp
+
+    sol = clx.simulate(clx.systems.TwoLinkPlanar(), clx.controllers.FSFB(), NaNTarget(),
+                       clx.Stack(times=jnp.array([0.02, 0.04])), q0=jnp.array([0.1, -0.1]), theta_hat0=jnp.zeros(5),
+                       t1=0.2, max_steps=200, solver="tsit5")
+    assert clx.STATUS_NAMES[int(sol.status)] == "diverged"
+    assert 0.0 < float(sol.t_end) <= 0.05 + 1e-9
+
+
+def test_the_step_limit_advice_names_what_the_evidence_supports():
+    from clx.report._text import max_steps_advice, stalled_inertia_ratio
+
+    assert "too few steps" in max_steps_advice("kencarp5", max_steps=1)
+    table = pd.DataFrame(dict(status=["max_steps", "ok"], m1=[1e-9, 1.0], m2=[2.0, 2.0]))
+    ratio = stalled_inertia_ratio(table)
+    assert ratio == pytest.approx(2e9)
+    assert "nearly singular" in max_steps_advice("kencarp5", max_steps=100000, inertia_ratio=ratio)
+    assert "stiff by its gains" in max_steps_advice("kencarp5", max_steps=100000, inertia_ratio=2.0)
+
+
 # ---- 10. one-line warnings ------------------------------------------------------------------------------
 
 def test_a_config_warning_is_said_in_one_line_without_a_source_line(tmp_path):

@@ -25,7 +25,7 @@ from ..results._store import read_summary
 from ..simulation._metrics import run_metrics, theorem_constant
 from ..experiments._registry import CONTROLLERS, DEFAULT_TRAJECTORY, TRAJECTORIES, make_system
 from ..report._report import report_command
-from ..report._text import max_steps_advice
+from ..report._text import max_steps_advice, stalled_inertia_ratio
 from ..simulation._simulate import STATUS_NAMES, simulate
 from ..stacks._stack import Stack
 from ..stats._confidence import chernoff_sample_size
@@ -139,8 +139,10 @@ def print_summary(out: pathlib.Path) -> None:
     stalled = manifest["counts_by_status"].get("max_steps", 0)
     if stalled:
         solver = read_yaml_file(out / "config.yaml")["solver"]
+        advice = max_steps_advice(solver["method"], solver["max_steps"],
+                                  stalled_inertia_ratio(read_summary(out, columns=("status", "m1", "m2"))))
         click.echo(f"\n{stalled} of {n} samples stopped at max_steps ({solver['max_steps']}) on solver "
-                   f"{solver['method']}: {max_steps_advice(solver['method'])}.")
+                   f"{solver['method']}: {advice}.")
     click.echo("")
     click.echo(tabulate(summary_rows(table), headers=["column", "median", "95%", "finite"]))
     rate = manifest.get("samples_per_s")

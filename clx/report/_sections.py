@@ -35,6 +35,7 @@ from ._text import (
     pct_ci,
     pct_interval,
     quantile_cell,
+    stalled_inertia_ratio,
 )
 from ..stats._confidence import binomial_ci
 
@@ -73,8 +74,9 @@ def stalled_runs(rep: Writer):
         if stalled:
             solver = f.config.get("solver") or {}
             method = solver.get("method", "auto")
+            advice = max_steps_advice(method, solver.get("max_steps"), stalled_inertia_ratio(f.df))
             lines.append(f"- `{f.label}`: {stalled} of {len(f.df)} runs stopped at `max_steps` "
-                         f"({solver.get('max_steps', '-')}) on solver `{method}`: {max_steps_advice(method)}.")
+                         f"({solver.get('max_steps', '-')}) on solver `{method}`: {advice}.")
     if lines:
         rep.w("Runs that stopped at the step limit (their rows are kept, with status `max_steps`):", "", *lines, "")
 

@@ -168,9 +168,35 @@ class Writer:
 STALL_FREE_SOLVERS = ("rodas5", "rodas5p")
 
 
-def max_steps_advice(method: str) -> str:
+FEW_STEPS = 1000  # a max_steps below this stops runs that are not stiff at all (the default is 100000)
+NEAR_SINGULAR = 1e6  # m2 / m1 of M(q): beyond this the plant itself, not the gains, makes the loop stiff
+
+
+def stalled_inertia_ratio(table) -> float | None:
+    """The largest ``m2 / m1`` (bounds of ``M(q)``'s eigenvalues) of the runs with status
+    ``max_steps`` (None: no such runs, or the table has no m1/m2)."""
+    if not {"status", "m1", "m2"} <= set(table.columns):
+        return None
+    stalled = table[table["status"] == "max_steps"]
+    if not len(stalled):
+        return None
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = stalled["m2"].to_numpy(float) / stalled["m1"].to_numpy(float)
+    return float(np.nanmax(np.where(ratio > 0, ratio, np.inf))) if ratio.size else None
+
+
+def max_steps_advice(method: str, max_steps: int | None = None, inertia_ratio: float | None = None) -> str:
     """What to try for runs that stopped at ``max_steps`` on the solver named ``method``: the one
-    text that ``clx run``'s summary and the report print."""
+    text that ``clx run``'s summary and the report print. It names what the evidence supports: a
+    step limit too small for any run, a nearly singular inertia matrix (``inertia_ratio``: the
+    stalled runs' largest m2/m1), and otherwise stiffness from the gains."""
+    if max_steps is not None and max_steps < FEW_STEPS:
+        return (f"`solver.max_steps` = {max_steps} is too few steps for most runs (the default is 100000): raise it "
+                "before reading anything into these runs")
+    if inertia_ratio is not None and inertia_ratio > NEAR_SINGULAR:
+        return (f"the plant's inertia matrix is nearly singular in these runs (m2/m1 up to {inertia_ratio:.3g}), so "
+                "the plant itself is stiff whatever the gains: check the plant and its sampled `theta` range; "
+                "`solver: {method: rodas5}` integrates such a loop at a cost")
     if method in STALL_FREE_SOLVERS:
         return (f"`{method}` is already the solver for stiff loops: raise `solver.max_steps`, or look at those runs "
                 "(a loop that grows without crossing `solver.divergence_bound`)")

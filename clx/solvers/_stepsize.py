@@ -24,9 +24,13 @@ def rms_norm(tree) -> Scalar:
     return jnp.sqrt(_sum_squares(tree) / size)
 
 
+STUCK_STEP = 1e-10  # relative step (to max(1, |t|)) below which a non-finite state ends the run
+
+
 class GuardedController(diffrax.AbstractAdaptiveStepSizeController):
     """PID step-size control (``pid``, by composition) that also ends the solve once an accepted
-    state's norm reaches ``bound`` (result ``event_occurred``, read as ``Status.DIVERGED``). Same
+    state's norm reaches ``bound``, or a step shorter than ``STUCK_STEP`` still gives a non-finite
+    state (result ``event_occurred``, read as ``Status.DIVERGED``). Same
     semantics as a boolean ``diffrax.Event`` on the accepted state, without the event's per-step
     machinery (its condition call and the dense-output carry)."""
 
@@ -56,5 +60,8 @@ class GuardedController(diffrax.AbstractAdaptiveStepSizeController):
             t0, t1, y0, y1_candidate, args, y_error, error_order, controller_state
         )
         blew_up = keep & diverged(y1_candidate, self.bound)
-        result = diffrax.RESULTS.where(blew_up, diffrax.RESULTS.event_occurred, result)
+        # A state that is not finite after a step too short to matter (a NaN torque, say) would have
+        # the PID controller reject and shrink the step until max_steps: the run has diverged.
+        stuck = ~keep & diverged(y1_candidate, jnp.inf) & (t1 - t0 <= STUCK_STEP * jnp.maximum(1.0, jnp.abs(t0)))
+        result = diffrax.RESULTS.where(blew_up | stuck, diffrax.RESULTS.event_occurred, result)
         return keep, next_t0, next_t1, made_jump, state, result
