@@ -14,7 +14,11 @@ The layers, each a subpackage with its public names in its ``__init__`` (imports
     cli                             the ``clx`` command
 """
 
-from . import controllers as controllers, solvers as solvers, stacks as stacks, systems as systems
+from ._parent import die_with_named_parent
+
+die_with_named_parent()  # a spawned worker: before the seconds of importing jax (clx._parent)
+
+from . import controllers as controllers, solvers as solvers, stacks as stacks, systems as systems  # noqa: E402
 from . import trajectories as trajectories
 from . import simulation as simulation
 from .simulation import (

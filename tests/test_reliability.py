@@ -145,8 +145,12 @@ def _alive(pid):
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
-@pytest.mark.parametrize("sig", [pytest.param(signal.SIGTERM, marks=pytest.mark.slow), signal.SIGKILL])  # slow: time
-def test_the_worker_dies_with_clx_run(tmp_path, sig):
+@pytest.mark.parametrize("sig, when", [pytest.param(signal.SIGTERM, "computing", marks=pytest.mark.slow),  # slow: time
+                                       (signal.SIGKILL, "computing"), (signal.SIGKILL, "start-up")])
+def test_the_worker_dies_with_clx_run(tmp_path, sig, when):
+    """Killed while the worker computes, or at once, while the worker starts up: it asks for
+    PR_SET_PDEATHSIG from its first import of clx (``clx._parent``), so it does not live on for the
+    seconds of importing jax."""
     cfg = write_yaml(tmp_path / "c.yaml", config(n_samples=64, chunk_size=8, t1=5.0))
     proc = subprocess.Popen([sys.executable, "-m", "clx.cli", "run", str(cfg), "--out", str(tmp_path / "out"),
                              "--no-progress"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
@@ -158,13 +162,15 @@ def test_the_worker_dies_with_clx_run(tmp_path, sig):
             workers = [c for c in _children(proc.pid) if "resource_tracker" not in
                        pathlib.Path(f"/proc/{c}/cmdline").read_text(errors="ignore")]
         assert workers, "no worker process started"
-        time.sleep(3.0)  # the worker is importing jax / compiling
+        if when == "computing":
+            time.sleep(3.0)  # the worker is importing jax / compiling
         os.kill(proc.pid, sig)
         proc.wait(30)
-        deadline = time.monotonic() + 15
+        deadline = time.monotonic() + 15  # at start-up too: it dies before importing jax, not after
         while time.monotonic() < deadline and any(_alive(w) for w in workers):
             time.sleep(0.2)
         assert not any(_alive(w) for w in workers), "the worker outlived clx run"
+        assert when == "computing" or not list((tmp_path / "out" / "chunks").glob("chunk-*.json"))
     finally:
         if proc.poll() is None:
             proc.kill()

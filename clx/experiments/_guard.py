@@ -6,26 +6,25 @@ exclusively); the lock file holds the holder's pid, host and start time, which a
 prints. The kernel drops the lock when the holder dies, however it dies (a stale file is no lock).
 
 ``die_with_parent``: the worker asks Linux to SIGKILL it when its parent dies
-(``prctl(PR_SET_PDEATHSIG)``), and a thread also polls ``getppid`` (other systems, and the window
-before the prctl), so a SIGTERM/SIGKILL'd ``clx run`` leaves no worker computing.
+(``prctl(PR_SET_PDEATHSIG)``, from its first import of clx: ``naming_the_parent``), exits if the
+parent died before, and a thread also polls ``getppid`` (other systems), so a SIGTERM/SIGKILL'd
+``clx run`` leaves no worker computing, nor one still starting up.
 """
 
 from __future__ import annotations
 
 import contextlib
-import ctypes
 import errno
 import json
 import os
 import pathlib
 import platform
-import signal
 import stat
-import sys
 import threading
 import time
 
 from .._errors import FolderBusy, FolderError
+from .._parent import WORKER_PARENT_ENV, die_with_parent_now
 from ..results._files import read_record
 from ..results._store import LOCK_PREFIX, now
 
@@ -33,8 +32,6 @@ try:
     import fcntl
 except ImportError:  # pragma: no cover (not POSIX: no locking)
     fcntl = None
-
-PR_SET_PDEATHSIG = 1
 
 
 def _holders(out: pathlib.Path) -> str:
@@ -107,13 +104,22 @@ def folder_lock(out, process_index: int = 0, process_count: int = 1):
                 os.close(fd)
 
 
+@contextlib.contextmanager
+def naming_the_parent():
+    """While a worker is started: it finds this process's pid in its environment and dies with
+    it from its first import of clx (``clx._parent``)."""
+    os.environ[WORKER_PARENT_ENV] = str(os.getpid())
+    try:
+        yield
+    finally:
+        os.environ.pop(WORKER_PARENT_ENV, None)
+
+
 def die_with_parent(parent_pid: int, poll_s: float = 1.0) -> None:
-    """Make this process exit when ``parent_pid`` (its parent) is gone."""
-    if sys.platform.startswith("linux"):
-        with contextlib.suppress(Exception):  # noqa: BLE001 (no libc: the poll below still works)
-            ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
-    if os.getppid() != parent_pid:  # the parent died before the prctl
-        os._exit(1)
+    """Make this process exit when ``parent_pid`` (its parent) is gone: the prctl and check of
+    ``clx._parent`` (again, for a process started without the environment variable), and a thread
+    that polls ``getppid`` (other systems)."""
+    die_with_parent_now(parent_pid)
 
     def watch():
         while True:

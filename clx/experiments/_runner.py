@@ -22,7 +22,7 @@ import warnings
 
 from tqdm.auto import tqdm
 
-from ._guard import die_with_parent, folder_lock
+from ._guard import die_with_parent, folder_lock, naming_the_parent
 from ._jax_setup import prepare_jax
 from ._loading import load_config
 from ._manifest import peak_rss_mb
@@ -121,7 +121,8 @@ def _supervise(plan: Plan, process_index, process_count, *, say, bar, chunk_time
         q = ctx.Queue()
         proc = ctx.Process(target=_worker_main, args=(config_dict, str(plan.out), process_index, process_count, q, os.getpid()),
                            daemon=True)
-        proc.start()
+        with naming_the_parent():
+            proc.start()
         current, deadline = "start-up", None
         cpu_mark, cpu_mark_time = None, time.monotonic()
         try:
