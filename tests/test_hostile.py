@@ -96,7 +96,7 @@ def folder(finished, tmp_path):
 
 def _tamper_config(folder: pathlib.Path, section: dict, *, matching_plan: bool) -> None:
     """Make the folder's config name a user file, as an attacker would; ``matching_plan``: also
-    rewrite plan.json's fingerprint so that the config passes the fingerprint check."""
+    forge plan.json's fingerprint and user-file sha256s, so that only the path rule is left."""
     raw = yaml.safe_load((folder / "config.yaml").read_text())
     raw["controller"] = {**raw["controller"], **section}
     (folder / "config.yaml").write_text(yaml.safe_dump(raw))
@@ -301,17 +301,30 @@ def _object_array_chunk(folder):
     (folder / "manifest.json").unlink()
 
 
+def _table(folder) -> pd.DataFrame:
+    return pd.read_parquet(folder / "summary.parquet")
+
+
+def _plan_with(folder, **changes) -> str:
+    return json.dumps({**json.loads((folder / "plan.json").read_text()), **changes})
+
+
 @pytest.mark.parametrize("spoil, command, words", [
-    (lambda f: (f / "summary.parquet").write_bytes(__import__("pickle").dumps({"a": 1})), "report",
-     ["summary.parquet cannot be read"]),
-    (lambda f: (f / "manifest.json").write_text("[1, 2]"), "report", ["manifest.json holds a JSON list"]),
-    (lambda f: (f / "manifest.json").write_text("{not json"), "report", ["manifest.json is not JSON"]),
-    (lambda f: (f / "summary.parquet").write_bytes(
-        pd.read_parquet(f / "summary.parquet").drop(columns="status").to_parquet()), "report", ["no column 'status'"]),
-    (lambda f: (f / "summary.parquet").write_bytes(
-        pd.read_parquet(f / "summary.parquet").iloc[:1].to_parquet()), "report", ["1 rows"]),
-    (lambda f: (f / "plan.json").write_text('"a string"'), "resume", ["plan.json holds a JSON str"]),
-    (_object_array_chunk, "resume", ["the chunk files cannot be read"]),
+    pytest.param(lambda f: (f / "summary.parquet").write_bytes(__import__("pickle").dumps({"a": 1})), "report",
+                 ["summary.parquet cannot be read"], id="pickle-for-parquet"),
+    pytest.param(lambda f: (f / "manifest.json").write_text("[1, 2]"), "report", ["manifest.json holds a JSON list"],
+                 id="manifest-list"),
+    pytest.param(lambda f: (f / "manifest.json").write_text("{not json"), "report", ["manifest.json is not JSON"],
+                 id="manifest-not-json"),
+    pytest.param(lambda f: (f / "summary.parquet").write_bytes(_table(f).drop(columns="status").to_parquet()), "report",
+                 ["no column 'status'"], id="summary-without-status"),
+    pytest.param(lambda f: (f / "summary.parquet").write_bytes(_table(f).iloc[:1].to_parquet()), "report", ["1 rows"],
+                 id="summary-tampered"),
+    pytest.param(lambda f: (f / "plan.json").write_text('"a string"'), "resume", ["plan.json holds a JSON str"],
+                 id="plan-string"),
+    pytest.param(lambda f: (f / "plan.json").write_text(_plan_with(f, chunk_size=2)), "resume",
+                 ["chunk_size: differs: 1 here, 2 in"], id="plan-chunking"),
+    pytest.param(_object_array_chunk, "resume", ["the chunk files cannot be read"], id="object-array"),
 ])
 def test_hostile_folders_are_refused_in_one_line(folder, tmp_path, spoil, command, words):
     spoil(folder)
@@ -338,9 +351,24 @@ def test_a_device_in_place_of_recorded_files_never_hangs_a_resume(folder, capsys
     pd.testing.assert_frame_equal(pd.read_parquet(folder / "summary.parquet"), want)
 
 
-def test_load_refuses_a_corrupt_timeseries_naming_it(folder):
-    (folder / "timeseries.nc").write_bytes(b"\x89HDF\r\n\x1a\n" + b"\0" * 64)
-    with pytest.raises(FolderError, match="timeseries.nc cannot be read"):
+def test_a_report_that_cannot_be_written_is_one_line(folder, monkeypatch):
+    import clx.report._report as report_module
+
+    def read_only(rep):
+        raise PermissionError(errno.EACCES, "Permission denied", str(rep.out))
+
+    monkeypatch.setattr(report_module, "write_report", read_only)
+    assert_refused(cli("report", folder), "cannot write the report: Permission denied", str(folder / "report.md"))
+
+
+@pytest.mark.parametrize("name, content, words", [
+    ("timeseries.nc", b"\x89HDF\r\n\x1a\n" + b"\0" * 64, "timeseries.nc cannot be read"),
+    ("summary.parquet", b"\x80\x04K\x01.", "summary.parquet cannot be read"),
+    ("manifest.json", b"[1, 2]", "manifest.json holds a JSON list"),
+])
+def test_load_refuses_a_corrupt_file_naming_it(folder, name, content, words):
+    (folder / name).write_bytes(content)
+    with pytest.raises(FolderError, match=words):
         ex.load(folder)
 
 
