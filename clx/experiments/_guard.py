@@ -6,24 +6,26 @@ exclusively); the lock file holds the holder's pid, host and start time, which a
 prints. The kernel drops the lock when the holder dies, however it dies (a stale file is no lock).
 
 ``die_with_parent``: the worker asks Linux to SIGKILL it when its parent dies
-(``prctl(PR_SET_PDEATHSIG)``), and a thread also polls ``getppid`` (other systems, and the window
-before the prctl), so a SIGTERM/SIGKILL'd ``clx run`` leaves no worker computing.
+(``prctl(PR_SET_PDEATHSIG)``, from its first import of clx: ``naming_the_parent``), exits if the
+parent died before, and a thread also polls ``getppid`` (other systems), so a SIGTERM/SIGKILL'd
+``clx run`` leaves no worker computing, nor one still starting up.
 """
 
 from __future__ import annotations
 
 import contextlib
-import ctypes
+import errno
 import json
 import os
 import pathlib
 import platform
-import signal
-import sys
+import stat
 import threading
 import time
 
 from .._errors import FolderBusy, FolderError
+from .._parent import WORKER_PARENT_ENV, die_with_parent_now
+from ..results._files import read_record
 from ..results._store import LOCK_PREFIX, now
 
 try:
@@ -31,15 +33,13 @@ try:
 except ImportError:  # pragma: no cover (not POSIX: no locking)
     fcntl = None
 
-PR_SET_PDEATHSIG = 1
-
 
 def _holders(out: pathlib.Path) -> str:
     found = []
     for f in sorted(out.glob(LOCK_PREFIX + "*")):
         try:
-            info = json.loads(f.read_text() or "{}")
-        except (OSError, ValueError):
+            info = read_record(f)
+        except (OSError, ValueError):  # empty, or not a lock file clx wrote
             continue
         if info:
             found.append(f"pid {info.get('pid')} on {info.get('host')} since {info.get('since')}"
@@ -49,10 +49,19 @@ def _holders(out: pathlib.Path) -> str:
 
 
 def _lock(path: pathlib.Path, mode: int, out: pathlib.Path) -> int:
+    """The open lock file ``path``, locked. It is written in place, so it must be clx's own: not a
+    link (``O_NOFOLLOW``), a regular file with no other name (a hard link to a user's file)."""
     try:
-        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+        fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_NONBLOCK | os.O_CLOEXEC, 0o644)
     except OSError as err:
-        raise FolderError([("--out", f"cannot write the lock file {path}: {err.strerror or err}")]) from None
+        why = ("it is a symbolic link (clx writes no file through a link: remove it)" if err.errno == errno.ELOOP
+               else err.strerror or str(err))
+        raise FolderError([("--out", f"cannot write the lock file {path}: {why}")]) from None
+    info = os.fstat(fd)
+    if not stat.S_ISREG(info.st_mode) or info.st_nlink != 1:
+        os.close(fd)
+        raise FolderError([("--out", f"cannot write the lock file {path}: it is not a regular file of its own "
+                                     f"({info.st_nlink} names); remove it")])
     try:
         fcntl.flock(fd, mode | fcntl.LOCK_NB)
     except BlockingIOError:
@@ -95,13 +104,22 @@ def folder_lock(out, process_index: int = 0, process_count: int = 1):
                 os.close(fd)
 
 
+@contextlib.contextmanager
+def naming_the_parent():
+    """While a worker is started: it finds this process's pid in its environment and dies with
+    it from its first import of clx (``clx._parent``)."""
+    os.environ[WORKER_PARENT_ENV] = str(os.getpid())
+    try:
+        yield
+    finally:
+        os.environ.pop(WORKER_PARENT_ENV, None)
+
+
 def die_with_parent(parent_pid: int, poll_s: float = 1.0) -> None:
-    """Make this process exit when ``parent_pid`` (its parent) is gone."""
-    if sys.platform.startswith("linux"):
-        with contextlib.suppress(Exception):  # noqa: BLE001 (no libc: the poll below still works)
-            ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
-    if os.getppid() != parent_pid:  # the parent died before the prctl
-        os._exit(1)
+    """Make this process exit when ``parent_pid`` (its parent) is gone: the prctl and check of
+    ``clx._parent`` (again, for a process started without the environment variable), and a thread
+    that polls ``getppid`` (other systems)."""
+    die_with_parent_now(parent_pid)
 
     def watch():
         while True:
