@@ -6,8 +6,8 @@ a law that sees the event (time, stack) and changes its own state there; the acc
 CL baseline, whose entries satisfy ``U_i = Y_i theta`` because it records the measured
 acceleration's regressor and the raw torque.
 
-Compiled programs (t1 <= 4 s): FSFB on the fixed stack; FSFB (k_theta = 0) with SingularValueMax;
-the counting law with SlidingWindow; AccelCL with SingularValueMax.
+Compiled programs (t1 <= 4 s, all Tsit5): FSFB on the fixed stack; FSFB (k_theta = 0) with SingularValueMax; the counting law with
+SlidingWindow; AccelCL with SingularValueMax, alone and as a config's batch.
 """
 
 from typing import ClassVar
@@ -112,16 +112,16 @@ def test_threshold_novelty_and_sliding_window_are_their_numpy_rules():
 
 def test_fixed_instants_record_each_instant_into_its_own_slot():
     """Read back from the run: U_i = tau_f(t_i) from the state saved at t_i, Y_i the offline
-    Y_df(t_i), every slot recorded, with the default policy and with FixedInstants named."""
+    Y_df(t_i), every slot recorded (a stack without a policy records through FixedInstants)."""
     times = np.array([0.3, 0.7, 1.1, 1.6, 2.2, 2.9])
     ts = np.union1d(times, np.linspace(0.0, 3.0, 7))
-    law = clx.controllers.FSFB()
-    for stack in (clx.Stack(times=times), clx.Stack(times=times, policy=clx.stacks.FixedInstants())):
-        sol = clx.simulate(SYSTEM, law, TRAJ, stack, q0=jnp.array([0.2, -0.1]), theta_hat0=jnp.zeros(P), t1=3.0,
-                           ts=ts)
-        np.testing.assert_array_equal(np.asarray(sol.stack_U[0]), np.asarray(sol.tau_f)[np.searchsorted(ts, times)])
-        np.testing.assert_array_equal(sol.stack_Y, clx.stack_regressors(SYSTEM, TRAJ, stack, law.beta))
-        assert bool(np.all(np.asarray(sol.stack_recorded))) and sol.stack_times is None
+    law, stack = clx.controllers.FSFB(), clx.Stack(times=times)
+    assert stack.recording_policy == clx.stacks.FixedInstants() and not stack.online
+    sol = clx.simulate(SYSTEM, law, TRAJ, stack, q0=jnp.array([0.2, -0.1]), theta_hat0=jnp.zeros(P), t1=3.0,
+                       ts=ts, solver="tsit5")  # the quicker program to compile; the stack is the point
+    np.testing.assert_array_equal(np.asarray(sol.stack_U[0]), np.asarray(sol.tau_f)[np.searchsorted(ts, times)])
+    np.testing.assert_array_equal(sol.stack_Y, clx.stack_regressors(SYSTEM, TRAJ, stack, law.beta))
+    assert bool(np.all(np.asarray(sol.stack_recorded))) and sol.stack_times is None
 
 
 def test_singular_value_max_in_a_run_is_the_numpy_rule_on_the_runs_candidates():
@@ -183,7 +183,7 @@ def test_accel_cl_records_the_measured_acceleration_and_raw_torque():
     candidates = np.round(np.arange(1, 80) * 0.05, 10)
     stack = clx.Stack(times=candidates, policy=SingularValueMax(), capacity=10)
     sol = clx.simulate(SYSTEM, clx.controllers.AccelCL(), TRAJ, stack, q0=jnp.array([0.3, -0.2]),
-                       theta_hat0=jnp.zeros(P), t1=4.0, ts=candidates)
+                       theta_hat0=jnp.zeros(P), t1=4.0, ts=candidates, solver="tsit5")
     Y, U = np.asarray(sol.stack_Y[0]), np.asarray(sol.stack_U[0])
     np.testing.assert_allclose(np.einsum("inp,p->in", Y, SYSTEM.theta), U, rtol=0, atol=1e-12)
     at = np.searchsorted(candidates, np.asarray(sol.stack_times[0]))
@@ -205,6 +205,7 @@ CONFIG = {
     "controller": {"name": "accel_cl"},
     "stack": {"times": {"linspace": [0.1, 1.9, 19]}, "policy": {"name": "singular_value_max"}, "capacity": 6},
     "sampling": {"q0": {"uniform": [-0.3, 0.3]}, "theta": {"relative_uniform": 0.2}},
+    "solver": {"method": "tsit5"},
     "output": {"plots": False, "n_save": 21},
 }
 
