@@ -16,7 +16,6 @@ from ._analysis import (
     MIN_BIN,
     batch_stats,
     ok_rows,
-    percentile,
     radius_edges,
     rate_quantiles,
     same_batch,
@@ -165,7 +164,7 @@ def theorem(rep: Writer, key: str):
                     "median reveal time (s)", "median kappa",
                     "median theta_tilde(t1)/theta", "95 %", "predicted floor/theta (median)", "converged",
                     "on a floor", "meet all", "batch verdict"], rows), "")
-    rep.w(*measurement_rules(folders, "decay", "envelope"), "")
+    rep.w(*measurement_rules(folders, "decay", "envelope", "lemma"), "")
     rate_quantile_table(rep, [b.folder for b in batches])
     rep.w("`predicted floor` is `|theta - A^-1 b|` from the recorded stack (`A = sum Y_i^T Y_i`, "
           "`b = sum Y_i^T U_i`): the estimate the CL term drives to, up to the persistent disturbance that the "

@@ -170,12 +170,12 @@ _FLOOR_TEXT = (
 )
 
 _RULE_OF_RATES = (
-    f"The rate is the theorem's own: `rate_theorem` = gamma / (2 lambda2) from the batch's gains (none when its "
-    f"damping conditions fail, gamma <= 0), never one fitted to the run. A run *violates* the envelope when "
-    f"`|y(t)| > kappa |y(0)| exp(-rate_theorem t)` at some saved t (`envelope_violated_at`); it has *tested* the "
-    f"envelope when it violates it, its horizon reaches `envelope_reveal_time` (when the envelope falls to the "
-    f"level |y| settles at: before then a floor cannot show as a violation), or its decay-phase rate "
-    f"`decay_rate_y` is at least the theorem's (a slower law would cross the envelope)."
+    "The rate is the theorem's own: `rate_theorem` = gamma / (2 lambda2) from the batch's gains (none when its "
+    "damping conditions fail, gamma <= 0), never one fitted to the run. A run *violates* the envelope when "
+    "`|y(t)| > kappa |y(0)| exp(-rate_theorem t)` at some saved t (`envelope_violated_at`); it has *tested* the "
+    "envelope when it violates it, its horizon reaches `envelope_reveal_time` (when the envelope falls to the "
+    "level |y| settles at: before then a floor cannot show as a violation), or its decay-phase rate "
+    "`decay_rate_y` is at least the theorem's (a slower law would cross the envelope)."
 )
 _KINDS_TEXT = (
     "A failure is worded by what it rests on: **refuted inside the verified hypotheses** (the gain conditions "
