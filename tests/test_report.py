@@ -15,7 +15,7 @@ from clx.report import _verdicts as V
 from clx.report import _verdicts_region as VR
 from clx.cli._main import main
 from clx.report._report import report
-from clx.report._inputs import MissingFactsError, load_folder
+from clx.report._inputs import MissingFactsError, add_stall_columns, load_folder
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
@@ -172,7 +172,13 @@ def test_prepared_columns(tiny):
     th = f.df[[f"theta_{i}" for i in range(5)]].to_numpy()
     np.testing.assert_allclose(f.df["theta_norm"], np.linalg.norm(th, axis=1))
     np.testing.assert_allclose(f.df["e0"], np.linalg.norm(f.df[["q0_0", "q0_1"]].to_numpy(), axis=1))  # q_d(0) = 0
-    assert f.df["stalled"].notna().all()  # every run's trajectory is saved (n_trajectories = 8 >= 4)
+    # the tiny stack completes at 2 s, after t1/2 = 1.25 s: the second-half stall test is void there
+    assert max(f.facts[0]["stack_times"]) > f.t1 / 2 and f.df["stalled"].isna().all()
+    df = f.df.copy()
+    add_stall_columns(df, f.traj, f.ts)  # without the stack's completion: every run's trajectory is saved
+    assert df["stalled"].notna().all()
+    add_stall_columns(df, f.traj, f.ts, stack_complete=f.t1 / 2)  # completed by t1/2: the test applies
+    assert df["stalled"].notna().all()
     kt = load_folder(tiny / "kt")
     assert kt.grid_columns() == ["k_theta"]
 

@@ -290,7 +290,8 @@ def _run_locked(plan, say, tell, process_index, process_count, executor, isolate
                    started=now(), isolated=isolated, compile_time_s=0.0, compile_cached=False, run_time_s=0.0,
                    samples_computed=0, chunks_computed=0, chunks_resumed=n_mine - len(todo), restarts=0)
     start_done = set(mine_done)
-    if not todo and len(verified) == plan.n_chunks and merge_is_current(out, plan.n_chunks):
+    outputs = ("plots/rates.png",) if config.output.plots else ()
+    if not todo and len(verified) == plan.n_chunks and merge_is_current(out, plan.n_chunks, outputs):
         tell(f"clx: nothing to compute: all {plan.n_chunks} chunks are done and merged in {out}")
         return
 

@@ -108,13 +108,13 @@ class PendingChunks(Sequence):
         return len(self) * chunk_size - (chunk_size - short if mine_last else 0)
 
 
-def merge_is_current(out, n_chunks: int) -> bool:
-    """Whether folder ``out``'s merged results (summary.parquet, manifest.json) exist and were
-    written after every one of its ``n_chunks`` chunks (a rerun of a complete folder has nothing
-    to do)."""
+def merge_is_current(out, n_chunks: int, outputs=()) -> bool:
+    """Whether folder ``out``'s merged results (summary.parquet, manifest.json and the ``outputs``
+    this run asks for, e.g. its plots) exist and were written after every one of its ``n_chunks``
+    chunks (a rerun of a complete folder has nothing to do)."""
     out = pathlib.Path(out)
     try:
-        merged = min((out / "summary.parquet").stat().st_mtime_ns, (out / "manifest.json").stat().st_mtime_ns)
+        merged = min((out / name).stat().st_mtime_ns for name in ("summary.parquet", "manifest.json", *outputs))
         newest = max(chunk_path(out, c, "json").stat().st_mtime_ns for c in range(n_chunks))
     except (FileNotFoundError, ValueError):
         return False

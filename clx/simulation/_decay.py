@@ -22,6 +22,7 @@ All functions are jax-traceable on one run's saved series; a batch is a ``jax.vm
 import jax
 import jax.numpy as jnp
 
+from .. import _linalg as linalg
 from ._metrics import NOISE_FLOOR, fitted_rate
 from .._types import Array, Float, Scalar
 
@@ -104,7 +105,7 @@ def decay_fit(ts: Float[Array, " T"], x: Float[Array, " T"]) -> dict[str, Scalar
         r = w * (logx - m)
         JTJ = (J * w[:, None]).T @ J
         g = J.T @ r
-        trial = p + jnp.linalg.solve(JTJ + mu * (jnp.diag(jnp.diag(JTJ)) + 1e-12 * jnp.eye(3)), g)
+        trial = p + linalg.solve(JTJ + mu * (jnp.diag(jnp.diag(JTJ)) + 1e-12 * jnp.eye(3)), g)
         better = jnp.isfinite(cost(trial)) & (cost(trial) < cost(p))
         return jnp.where(better, trial, p), jnp.where(better, mu * 0.3, mu * 10.0)
 
