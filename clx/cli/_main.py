@@ -22,7 +22,8 @@ from ..experiments._loading import load_config
 from ..experiments._runner import WorkerFailed, resume as resume_folder, run_experiment
 from ..experiments._sections import StackConfig
 from ..results._store import read_summary
-from ..simulation._metrics import run_metrics, theorem_constant
+from ..simulation._decay import decay_rate
+from ..simulation._metrics import theorem_constant
 from ..experiments._registry import CONTROLLERS, DEFAULT_TRAJECTORY, TRAJECTORIES, make_system
 from ..report._report import report_command
 from ..report._text import max_steps_advice, stalled_inertia_ratio
@@ -100,8 +101,10 @@ def validate(config, overrides, accuracy, confidence):
 
 def summary_rows(table) -> list[list]:
     rows = []
-    for col in ("e_final", "theta_tilde_final", "rate_e", "rate_theta", "rate_y", "certified_rate", "kappa",
-                "lambda_min_stack"):
+    for col in ("e_final", "theta_tilde_final", "decay_rate_e", "decay_rate_theta", "decay_rate_y", "rate_theorem",
+                "kappa", "lambda_min_stack"):
+        if col not in table:
+            continue
         v = table[col].to_numpy(float)
         v = v[np.isfinite(v)]
         if len(v):
@@ -258,14 +261,15 @@ def demo(t1):
         kappa = theorem_constant(system, ctrl)
         e_norm = jnp.linalg.norm(sol.e, axis=-1)
         th_norm = jnp.linalg.norm(sol.theta_tilde, axis=-1)
-        m = run_metrics(sol.ts, e_norm, th_norm, sol.y_norm, kappa, sol.status)
         rows.append([name, ctrl.theorem, STATUS_NAMES[int(sol.status)], f"{float(e_norm[-1]):.3e}",
-                     f"{float(th_norm[-1]):.3e}", f"{float(m['rate_e']):.3f}", f"{float(m['rate_theta']):.3f}",
-                     f"{float(m['certified_rate']):.3f}", f"{kappa:.3g}", f"{wall:.1f}"])
+                     f"{float(th_norm[-1]):.3e}", f"{float(decay_rate(sol.ts, e_norm)):.3f}",
+                     f"{float(decay_rate(sol.ts, th_norm)):.3f}", f"{kappa:.3g}", f"{wall:.1f}"])
     click.echo(f"two_link_planar, {tname}, {stack.size}-point stack, q0 = (0.3, -0.3), theta_hat0 = 0, t1 = {t1} s, "
                "rtol 1e-8, atol 1e-10")
-    click.echo(tabulate(rows, headers=["controller", "theorem", "status", "|e(t1)|", "|theta_tilde(t1)|", "rate_e",
-                                       "rate_theta", "certified", "kappa", "wall s"]))
+    click.echo(tabulate(rows, headers=["controller", "theorem", "status", "|e(t1)|", "|theta_tilde(t1)|",
+                                       "decay rate e", "decay rate theta", "kappa", "wall s"]))
+    click.echo("decay rates: over the decay phase only (nan: less than a decade of decay above the floor); the "
+               "default gains give the theorems no rate of their own to compare with (k_n1 = k_n2 = 0)")
 
 
 main.add_command(report_command, name="report")
