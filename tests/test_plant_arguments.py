@@ -74,6 +74,7 @@ def test_initial_positions_about_the_desired_start(tmp_path):
         load_config(config(tmp_path)).fingerprint()
 
 
+@pytest.mark.slow  # a whole batch program (the drawn theta is checked on the host in the default set)
 def test_the_drawn_plant_is_the_one_that_runs(tmp_path):
     """One batch through ``clx.experiments.run``: drawn link mass and length, q0 about q_d(0), on
     the config's Euler loop at 0.5 ms (t1 = 1 s: 2000 steps per run; the arm's light second link

@@ -210,6 +210,7 @@ CONFIG = {
 }
 
 
+@pytest.mark.slow  # a whole clx run (the policies' rules are checked against numpy in the default set)
 def test_a_config_runs_an_online_policy_and_tables_the_instants_it_chose(tmp_path):
     from clx.experiments import load, run
 
