@@ -38,22 +38,9 @@ from ..simulation._simulate import STATUS_NAMES, Solution, simulate
 from ..stacks._stack import schedule
 from ..systems._constants import joint_samples
 from ..results._histograms import SIGNALS, count_bins
+from ._columns import FLOAT_COLUMNS, INITIAL_COLUMNS, LEMMA_COLUMNS, THEOREM_COLUMNS
 from ._sampling import Plan
 
-METRIC_COLUMNS = ("e_final", "theta_tilde_final", "rate_e", "rate_theta", "rate_y", "certified_rate")
-# SPEC section 7's corrected claims, about the CL fixed point theta* (``corrected_claim_metrics``)
-CORRECTED_COLUMNS = ("theta_star_error_final", "rate_theta_star", "certified_rate_star", "theta_star_floor",
-                     "ultimate_bound", "t_reach_star", "rate_reach_star", "theta_star_tol")
-FLOAT_COLUMNS = (METRIC_COLUMNS + ("kappa", "lambda_min_stack", "stack_floor", "y0_norm", "e_max", "t_end")
-                 + CORRECTED_COLUMNS)
-# Rates judged against the theorem's own rate (clx/simulation/_decay.py)
-THEOREM_COLUMNS = ("decay_rate_e", "decay_rate_theta", "decay_rate_y", "rate_theorem", "envelope_violated_at",
-                   "y_settled", "envelope_reveal_time")
-# The paper's lemma along the runs and the a-priori floor bound (clx/simulation/_lemma.py)
-LEMMA_COLUMNS = ("omega_ratio_max", "lemma_margin_own", "lemma_margin_appendix", "apriori_bound_own",
-                 "apriori_bound_appendix")
-FLOAT_COLUMNS = FLOAT_COLUMNS + THEOREM_COLUMNS + LEMMA_COLUMNS
-INITIAL_COLUMNS = ("e0", "theta_tilde0")  # |e(0)|, |theta_tilde(0)|: the region-of-attraction axes
 _COMPILED: dict = {}  # Plan.cache_key() -> CompiledBatch, a few per process
 
 

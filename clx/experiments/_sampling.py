@@ -26,6 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..systems._system import inertia_bounds
+from ._columns import RESERVED_COLUMNS
 from ._sampled import Sampled, can_be_nonzero
 from ._jax_setup import enable_x64
 from ._schema import ExperimentConfig
@@ -36,14 +37,6 @@ from ._user_sections import entry_shape
 PERTURBATION_KEY = "perturbation"  # the input name whose key draws a sample's perturbation waveforms
 ACTIVE_LEVELS = ("noise_rms", "disturbance_max", "coulomb", "drift")  # the levels that switch an input on
 
-# Columns of the summary table that a gain's column must not shadow (it is renamed gain_<name>).
-RESERVED_COLUMNS = ("e_final", "theta_tilde_final", "rate_e", "rate_theta", "rate_y", "certified_rate", "sample",
-                    "status", "kappa", "success", "assumption1", "grid_point", "theta_star_error_final",
-                    "rate_theta_star", "certified_rate_star", "theta_star_floor", "ultimate_bound",
-                    "ultimate_bound_holds", "t_reach_star", "rate_reach_star", "theta_star_tol", "decay_rate_e",
-                    "decay_rate_theta", "decay_rate_y", "rate_theorem", "envelope_violated_at", "y_settled",
-                    "envelope_reveal_time", "omega_ratio_max", "lemma_margin_own",
-                    "lemma_margin_appendix", "apriori_bound_own", "apriori_bound_appendix")
 
 
 def input_key(name: str) -> int:
