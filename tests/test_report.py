@@ -234,3 +234,14 @@ def test_folder_without_facts_is_refused_with_the_way_to_redo_it(tiny, tmp_path)
     assert res.exit_code != 0 and "clx resume" in res.output and "clx run" in res.output
 
 
+
+
+def test_a_batch_is_verified_only_when_its_bounding_function_held_along_every_run():
+    from clx.report._analysis import lemma_verified
+
+    df = table(n=10)
+    assert lemma_verified(df) is None  # not measured
+    df["lemma_margin_own"] = 0.5
+    assert lemma_verified(df) is True
+    df.loc[3, "lemma_margin_own"] = 1.2  # one run where |Omega| > rho(s) w
+    assert lemma_verified(df) is False

@@ -197,3 +197,15 @@ def test_theta_star_reach_and_stack_completion_against_numpy():
     recorded = jnp.array([[True, True, True], [True, True, True], [True, False, False]])
     assert float(stack_completion_time(times, recorded, 5.0)) == 2.0 + 5.0  # window 1 is the newest complete
     assert float(stack_completion_time(times, recorded[:1], None)) == 2.0
+
+
+def test_recovery_needs_convergence_and_a_fitted_decay_phase():
+    """Claim 3: a converged batch with a fitted exponential decay holds; the same final errors with no
+    decade of decay resolved (NaN rate) or a batch on a floor cannot."""
+    from test_report import table
+
+    assert VC.recovery_batch_verdict(*VC.count(VC.recovery_mask(table(n=100)))).verdict == V.HOLDS
+    no_rate = table(n=100)
+    no_rate["decay_rate_theta"] = np.nan
+    assert VC.recovery_batch_verdict(*VC.count(VC.recovery_mask(no_rate))).verdict == V.FAILS
+    assert VC.recovery_batch_verdict(*VC.count(VC.recovery_mask(table(n=100, floor_frac=0.2)))).verdict == V.FAILS
