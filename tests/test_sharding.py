@@ -112,7 +112,13 @@ def test_monte_carlo_chunks_sharded_equal_one_device(tmp_path):
         assert run_with_devices(code, devices)["devices"] == devices
         tables[devices] = pd.read_parquet(out / "summary.parquet")
     assert len(tables[1]) == 6
-    pd.testing.assert_frame_equal(tables[1], tables[2], check_exact=False, rtol=1e-10, atol=1e-12)
+    # the decay-phase rates come out of a fixed number of damped Gauss-Newton steps, which carry the
+    # last-bit differences of a sharded program up to ~1e-9 relative: compared at 1e-7, the rest at 1e-10
+    fitted = [c for c in tables[1].columns if c.startswith("decay_rate_")]
+    assert fitted
+    pd.testing.assert_frame_equal(tables[1][fitted], tables[2][fitted], check_exact=False, rtol=1e-7, atol=1e-12)
+    rest = tables[1].columns.difference(fitted)
+    pd.testing.assert_frame_equal(tables[1][rest], tables[2][rest], check_exact=False, rtol=1e-10, atol=1e-12)
 
 
 # ----------------------------------------------------------------------------------------------

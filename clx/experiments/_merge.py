@@ -9,6 +9,7 @@ import pathlib
 
 import numpy as np
 import pandas as pd
+import dask
 import xarray as xr
 
 from ..report._plots import write_plots
@@ -92,6 +93,14 @@ def _trajectories(plan, trajs: dict, table) -> xr.Dataset:
     )
 
 
+def _netcdf_bytes(ds: xr.Dataset) -> bytes:
+    # xarray takes its write lock from the active dask scheduler; under a distributed client that is
+    # a cluster lock keyed by the target, which fails for an in-memory target ("Semaphore or Lock
+    # <BytesIO> not known"). The dataset is in memory, so the synchronous scheduler's thread lock is right.
+    with dask.config.set(scheduler="synchronous"):
+        return bytes(ds.to_netcdf(engine="h5netcdf"))
+
+
 def merge_results(plan, session: dict | None = None) -> pathlib.Path:
     """Merge all chunk files of ``plan.out`` (see ``clx.results._store``). Raises if a chunk is
     missing or inconsistent. Streams the chunks: memory is one chunk plus the histograms and a few
@@ -108,10 +117,10 @@ def merge_results(plan, session: dict | None = None) -> pathlib.Path:
     ds = _timeseries(plan, counts, nmiss)
     # built in memory, then written as bytes: HDF5 writing onto a full disk leaves handles that crash
     # the interpreter at exit
-    atomic_write_bytes(out / "timeseries.nc", bytes(ds.to_netcdf(engine="h5netcdf")))
+    atomic_write_bytes(out / "timeseries.nc", _netcdf_bytes(ds))
     if trajs:
         tds = _trajectories(plan, trajs, table)
-        atomic_write_bytes(out / "trajectories.nc", bytes(tds.to_netcdf(engine="h5netcdf")))
+        atomic_write_bytes(out / "trajectories.nc", _netcdf_bytes(tds))
     if cfg.output.plots:
         write_plots(out, table, ds, cfg)
     manifest = build_manifest(plan, table, chunk_stats, session)
