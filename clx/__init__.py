@@ -18,6 +18,7 @@ from ._parent import die_with_named_parent
 
 die_with_named_parent()  # a spawned worker: before the seconds of importing jax (clx._parent)
 
+from ._caches import clear_caches as clear_caches  # noqa: E402
 from . import controllers as controllers, solvers as solvers, stacks as stacks, systems as systems  # noqa: E402
 from . import trajectories as trajectories
 from . import simulation as simulation

@@ -29,7 +29,6 @@ def _release_compiled_programs():
     33rd test; upstream: jax-ml/jax#27201, patrick-kidger/equinox#972). The programs a module
     compiles stay cached for its own tests."""
     yield
-    from clx.experiments import _measure as measure
+    import clx
 
-    measure._COMPILED.clear()  # the experiments' compiled batch functions (kept for resumes)
-    jax.clear_caches()
+    clx.clear_caches()  # every clx cache (compiled batches, filters, bases, loaded files) and JAX's

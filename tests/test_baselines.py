@@ -159,7 +159,7 @@ def test_icl_regressors_match_physical_terms_and_ignore_model_theta():
         np.testing.assert_allclose(gap, 0.0, atol=1e-12)
 
 
-@pytest.mark.slow  # the default run's time (15:51 in a fresh clone on a slow VM, 2026-12-21); .ci/run runs it
+@pytest.mark.slow  # behind slow to keep the default run under 10 minutes on 2 cores (.ci/run runs it)
 def test_icl_stack_identity_U_equals_Y_theta():
     """The ICL stack holds measured-state data: U_i = tau_f(t_i) = Y_f(t_i) theta with the true
     theta. The paper's desired-state stack Y_df(t_i) does not satisfy it (negative control)."""

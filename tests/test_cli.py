@@ -68,7 +68,7 @@ def test_run_default_folder_summary_and_resume(config_file, tmp_path, monkeypatc
     assert r.exit_code == 2 and "another experiment" in r.output
 
 
-@pytest.mark.slow  # the default run's time (15:51 in a fresh clone on a slow VM, 2026-12-21); .ci/run runs it
+@pytest.mark.slow  # behind slow to keep the default run under 10 minutes on 2 cores (.ci/run runs it)
 def test_run_and_report_say_what_to_try_when_runs_stop_at_max_steps(config_file, tmp_path):
     """A damping gain far past (kn02)'s bound stalls the default solver (every run at max_steps):
     the run completes, and its summary and the report say so and name the solver that does not stall."""

@@ -156,7 +156,7 @@ def test_conditions_reject_bad_input():
         clx.controllers.damping_lower_bounds(k_theta=1.0, lambda_min=0.0, alphas=[1.0])
 
 
-@pytest.mark.slow  # the default run's time (15:51 in a fresh clone on a slow VM, 2026-12-21); .ci/run runs it
+@pytest.mark.slow  # behind slow to keep the default run under 10 minutes on 2 cores (.ci/run runs it)
 def test_gains_from_conditions_run():
     system, traj, stack = default_setup()
     ctrl = clx.controllers.from_gain_conditions(clx.controllers.OFBGradient, system, traj, stack,

@@ -236,7 +236,7 @@ def test_take_is_indexing():
         np.testing.assert_array_equal(bs.take(x, np.array(index, int)), np.asarray(x)[np.array(index, int)])
 
 
-@pytest.mark.slow  # the default run's time (15:51 in a fresh clone on a slow VM, 2026-12-21); .ci/run runs it
+@pytest.mark.slow  # behind slow to keep the default run under 10 minutes on 2 cores (.ci/run runs it)
 @pytest.mark.parametrize("name", ["FSFB", "OFBComposite"])
 def test_rodas5_on_the_pattern_agrees_with_rodas5_on_the_dense_matrix(name):
     system, traj, stack = default_setup()

@@ -73,7 +73,7 @@ def test_unbatched_lockstep_run_is_the_default_run():
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
 
 
-@pytest.mark.slow  # the default run's time (15:51 in a fresh clone on a slow VM, 2026-12-21); .ci/run runs it
+@pytest.mark.slow  # behind slow to keep the default run under 10 minutes on 2 cores (.ci/run runs it)
 def test_failed_runs_are_flagged_alone_and_spare_the_batch():
     """One batch with a run that diverges (its initial error, against a bound of 20) in the first
     segment and one that runs out of steps later (a CL gain of 1e6, stiff once the stack records).

@@ -33,7 +33,7 @@ def test_lambda_min_known_before_run_and_positive():
     assert float(clx.stack_lambda_min(system, traj, clx.Stack(times=[1.0]), 5.0)) < 1e-10
 
 
-@pytest.mark.slow  # the default run's time (15:51 in a fresh clone on a slow VM, 2026-12-21); .ci/run runs it
+@pytest.mark.slow  # behind slow to keep the default run under 10 minutes on 2 cores (.ci/run runs it)
 def test_only_recorded_entries_take_part():
     """Before t_1 nothing is recorded, so the run equals one with k_theta = 0 (one solver for both:
     the default would run k_theta = 0 on Tsit5)."""
@@ -191,7 +191,7 @@ def test_refreshed_stack_regressors_are_finite_in_a_traced_run():
     np.testing.assert_allclose(Y[0], clx.filtered_desired_regressor(system, traj, 5.0, stack.times), rtol=1e-8, atol=1e-10)
 
 
-@pytest.mark.slow  # the default run's time (15:51 in a fresh clone on a slow VM, 2026-12-21); .ci/run runs it
+@pytest.mark.slow  # behind slow to keep the default run under 10 minutes on 2 cores (.ci/run runs it)
 def test_near_coincident_events_run():
     """Save times an ulp and 1e-12 away from recording instants and a window's start; t1 an ulp
     after an instant: the run reaches t1 and records each instant before t1 once."""
@@ -223,7 +223,7 @@ def test_issue_refreshed_stack_runs_to_60s():
 # --- lambda_min over what a run records (issue 10.7) ----------------------------------------------
 
 
-@pytest.mark.slow  # the default run's time (15:51 in a fresh clone on a slow VM, 2026-12-21); .ci/run runs it
+@pytest.mark.slow  # behind slow to keep the default run under 10 minutes on 2 cores (.ci/run runs it)
 def test_lambda_min_stack_counts_only_recorded_instants():
     """Stack (0.5, 1, 3), t1 = 2: the instant 3.0 is never recorded. Two instants give 4 equations
     for 5 parameters, so what is recorded is rank-deficient, although all three are not."""

@@ -155,7 +155,7 @@ def sigma_grid(folder):
     return out, _run_cli(_write(folder, _config(controller=controller), "sigma.yaml"), out)
 
 
-@pytest.mark.slow  # the default run's time (15:51 in a fresh clone on a slow VM, 2026-12-21); .ci/run runs it
+@pytest.mark.slow  # behind slow to keep the default run under 10 minutes on 2 cores (.ci/run runs it)
 def test_sigma_zero_user_law_equals_no_cl_sample_for_sample(no_cl_table, sigma_grid):
     _, table = sigma_grid
     _assert_same_table(table[table["grid_point"] == 0].reset_index(drop=True), no_cl_table)

@@ -42,6 +42,7 @@ import warnings
 
 # The runner, in one place: the only functions of the experiment engine this module uses.
 from ._cache import cache_dir, enable_compilation_cache
+from .._caches import BoundedCache
 from ._jax_setup import configure_xla_cpu, enable_x64
 from ._loading import load_config
 from ._manifest import peak_rss_mb
@@ -155,8 +156,8 @@ def _reach(Client, kind: str, value: str, spec):
 # Worker side
 # ----------------------------------------------------------------------------------------------
 
-_PLANS: dict = {}  # (fingerprint, out) -> plan, in this worker process
-_PROGRAMS: dict = {}  # program name -> compiled batch function, in this worker process
+_PLANS = BoundedCache("a worker's plans by (fingerprint, out)", 4)
+_PROGRAMS = BoundedCache("a worker's compiled batch functions by program name", 4)
 _CACHE_HITS = [0]  # persistent-cache hits of this process (jax.monitoring)
 
 
@@ -220,14 +221,12 @@ def _program(plan) -> tuple[object, dict]:
 
     def record(how, compiled, **extra):
         fn, hit = compiled
-        while len(_PROGRAMS) >= 4:
-            _PROGRAMS.pop(next(iter(_PROGRAMS)))
-        _PROGRAMS[name] = fn
+        _PROGRAMS.put(name, fn)
         took = time.perf_counter() - t0 - extra.get("wait_s", 0.0)  # the waiting is reported apart
         return fn, dict(how=how, program_s=took, cache_hit=hit, **extra)
 
     if name in _PROGRAMS:
-        return _PROGRAMS[name], None
+        return _PROGRAMS.get(name), None
     if jax.local_device_count() > 1 or not _in_dask_worker():
         return record("compiled", _compile_plan(plan))
     from distributed import Event, Lock, Variable
@@ -280,11 +279,9 @@ def compute_chunk(config: dict, out: str, c: int) -> dict:
         warnings.simplefilter("ignore")
         cfg = load_config(config)
     key = (cfg.fingerprint(), out)
-    if key not in _PLANS:
-        while len(_PLANS) >= 4:
-            _PLANS.pop(next(iter(_PLANS)))
-        _PLANS[key] = make_plan(cfg, out)
-    plan = _PLANS[key]
+    plan = _PLANS.get(key)
+    if plan is None:
+        plan = _PLANS.put(key, make_plan(cfg, out))
     fn, record = _program(plan)
     stats = run_chunk(plan, c, executor=fn)
     try:

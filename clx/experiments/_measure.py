@@ -20,6 +20,7 @@ import numpy as np
 import pandas as pd
 
 from ._cache import enable_compilation_cache
+from .._caches import BoundedCache
 from ..simulation._metrics import (
     corrected_claim_metrics,
     run_metrics,
@@ -41,7 +42,7 @@ from ..results._histograms import SIGNALS, count_bins
 from ._columns import FLOAT_COLUMNS, INITIAL_COLUMNS, LEMMA_COLUMNS, THEOREM_COLUMNS
 from ._sampling import Plan
 
-_COMPILED: dict = {}  # Plan.cache_key() -> CompiledBatch, a few per process
+_COMPILED = BoundedCache("compiled batch functions by Plan.cache_key()", 4)
 
 
 def log10_bins(series, lo: float, hi: float, bins: int):
@@ -205,7 +206,7 @@ def compile_batch(plan: Plan) -> CompiledBatch:
     (then ``reused`` and ``compile_time_s == 0``)."""
     key = plan.cache_key()
     if key in _COMPILED:
-        return dataclasses.replace(_COMPILED[key], compile_time_s=0.0, reused=True)
+        return dataclasses.replace(_COMPILED.get(key), compile_time_s=0.0, reused=True)
     enable_compilation_cache()  # CLX_CACHE_DIR (default ~/.cache/clx/jax; "off" disables)
     example = plan.sample_inputs(plan.chunk_indices(0)[0])
     t0 = time.perf_counter()
@@ -215,10 +216,7 @@ def compile_batch(plan: Plan) -> CompiledBatch:
     else:
         fn = jax.jit(batch_function(plan)).lower(example).compile()
     compiled = CompiledBatch(fn=fn, compile_time_s=time.perf_counter() - t0, reused=False, devices=len(devices))
-    while len(_COMPILED) >= 4:
-        _COMPILED.pop(next(iter(_COMPILED)))
-    _COMPILED[key] = compiled
-    return compiled
+    return _COMPILED.put(key, compiled)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -25,18 +25,18 @@ import numpy as np
 from ._registry import CONTROLLERS, TRAJECTORIES, load_from_file, system_factory
 from ..simulation._user_check import UserCodeError, accepted_parameters, check_user_controller, check_user_trajectory, describe_source
 from ._sampled import Sampled, parse_sampled
+from .._caches import lru_cache
 
-_LOADED: dict = {}  # (resolved path, mtime_ns, name) -> the attribute
+@lru_cache(maxsize=32)
+def _load_version(resolved: str, stamp, name: str):
+    return load_from_file(pathlib.Path(resolved), name)
 
 
 def load_attribute(module: str, name: str):
     """Attribute ``name`` of the Python file ``module``, imported once per file version."""
     path = pathlib.Path(module)
     stamp = os.stat(path).st_mtime_ns if path.is_file() else None
-    key = (str(path.resolve()), stamp, name)
-    if key not in _LOADED:
-        _LOADED[key] = load_from_file(path, name)
-    return _LOADED[key]
+    return _load_version(str(path.resolve()), stamp, name)
 
 
 def is_user_controller(config) -> bool:

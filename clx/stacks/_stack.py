@@ -17,6 +17,7 @@ import numpy as np
 from .. import _linalg as linalg
 from ._policy import AbstractRecordingPolicy, FixedInstants
 from .._misc import as_float_array, errors_as_nan, is_concrete, spectral_norm
+from .._caches import BoundedCache
 from .._types import Array, Bool, Float, Int, ParamMatrix, ParamVector, Scalar
 
 
@@ -248,7 +249,7 @@ def _solve_filter(system, trajectory, beta, ts, rtol, atol, max_steps):
     return sol.ys
 
 
-_KNOWN_FILTERS: dict = {}  # compiled filter programs by structure and shapes, a few per process
+_KNOWN_FILTERS = BoundedCache("compiled filter programs by structure and shapes", 8)
 
 
 def _known_filter(system, trajectory, beta, ts, rtol, atol, max_steps):
@@ -271,9 +272,7 @@ def _known_filter(system, trajectory, beta, ts, rtol, atol, max_steps):
         with errors_as_nan():  # as inside a run's program (clx._misc.errors_as_nan)
             compiled = jax.jit(solve).lower(dynamic).compile()
         if key is not None:
-            while len(_KNOWN_FILTERS) >= 8:
-                _KNOWN_FILTERS.pop(next(iter(_KNOWN_FILTERS)))
-            _KNOWN_FILTERS[key] = compiled
+            _KNOWN_FILTERS.put(key, compiled)
     return compiled(dynamic)
 
 

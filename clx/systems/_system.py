@@ -8,6 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._linalg import spd_solve
+from .._caches import BoundedCache
 from .._types import Array, Float, InertiaMatrix, JointVector, ParamVector, Regressor
 
 
@@ -108,7 +109,7 @@ def inertia_basis(system: AbstractSystem, qs) -> tuple[np.ndarray, np.ndarray]:
     return stacked[:, 0], stacked[:, 1:] - stacked[:, :1]
 
 
-_BASES: dict = {}  # (system structure, num, seed) -> inertia_basis, a few per process
+_BASES = BoundedCache("inertia bases by (system structure, num, seed)", 8)
 
 
 def _basis_key(system: AbstractSystem, num: int, seed: int):
@@ -126,12 +127,10 @@ def _basis_key(system: AbstractSystem, num: int, seed: int):
 def _cached_basis(system: AbstractSystem, num: int, seed: int):
     key = _basis_key(system, num, seed)
     if key is not None and key in _BASES:
-        return _BASES[key]
+        return _BASES.get(key)
     basis = inertia_basis(system, jnp.asarray(_joint_samples(system, num, seed)))
     if key is not None:
-        while len(_BASES) >= 8:
-            _BASES.pop(next(iter(_BASES)))
-        _BASES[key] = basis
+        _BASES.put(key, basis)
     return basis
 
 
