@@ -144,6 +144,15 @@ class AbstractController(eqx.Module):
         default: the law's theorem bounds no residual. Analysis only (it may use the velocity)."""
         return None
 
+    def lyapunov(self, state, q: JointVector, dq: JointVector, des: Desired, theta: ParamVector, system, cl: CLTerm,
+                 tau: JointVector):
+        """Optional: the theorem's Lyapunov function at this state and the terms of its derivative
+        along the closed loop, ``(V, terms, bound)``: ``terms`` a dict of named scalars whose sum is
+        ``dV/dt``, ``bound`` the proof's upper bound on ``dV/dt`` at this state (NaN: none) (``cl``: the
+        CL term active at this instant; ``tau``: the applied torque; ``system``: the true plant).
+        ``None``, the default: the law names no Lyapunov function. Analysis only."""
+        return None
+
     def check_dims(self, n: int, p: int) -> None:
         """Raise ValueError if a vector gain does not match the plant (called at trace time)."""
 

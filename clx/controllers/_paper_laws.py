@@ -8,6 +8,7 @@ from typing import ClassVar
 import equinox as eqx
 import jax.numpy as jnp
 
+from .. import _linalg as linalg
 from ._bounding import appendix_rho1, appendix_rho3
 from ._conditions import OFB_BOUNDING_POLYNOMIAL, thm1_gamma
 from ._controller import AbstractController, Measurement
@@ -152,6 +153,34 @@ class FSFB(_AbstractEstimateStateGradientCL):
         s = jnp.sqrt(jnp.sum(e**2) + jnp.sum(r**2))
         c0, c1 = appendix_rho1(constants, alpha=self.alpha, beta=self.beta, zeta_d1=zeta_d1)
         return jnp.linalg.norm(r), polynomial(self.rho1, s), c0 + c1 * s
+
+    def lyapunov(self, state, q, dq, des, theta, system, cl, tau):
+        """(Vfsfb) ``V = e^T K_p e / 2 + r^T M r / 2 + th~^T Gamma^-1 th~ / 2`` and the terms of (V01_sil)
+        after Property 2 (``r^T (M'/2 - C) r = 0``): ``-alpha e^T K_p e``, ``-r^T K_r r``, ``r^T W~``
+        (``W~ = M (q_d'' + alpha e') + C (q_d' + alpha e) + G + F - Y_d theta``), ``-r^T v_r`` (``v_r``:
+        what ``tau`` holds beyond ``Y_d th + K_p e + K_r r``), ``-k_theta th~^T A th~`` and the cross
+        term ``-k_theta th~^T sum Y_i^T Omega_i`` that (boundYdfS) bounds by the current ``|r|``; and
+        (VdotUpper)'s bound ``-gamma |y|^2`` with ``lambda_min`` of the active stack (NaN: ``gamma <= 0``)."""
+        e, r = self._errors(Measurement(q=q, dq=dq), des)
+        de = des.dqd - dq
+        th = theta - state
+        M = system.M(q)
+        W = M @ (des.ddqd + self.alpha * de) + system.C(q, dq) @ (des.dqd + self.alpha * e) + system.G(q) + system.F(dq)
+        v_r = tau - (des.Yd @ state + self.kp * e + self.kr * r)
+        gamma = gain_matrix(self.gamma, th.shape[-1])
+        V = 0.5 * e @ (self.kp * e) + 0.5 * r @ M @ r + 0.5 * th @ jnp.linalg.solve(gamma, th)
+        terms = dict(
+            position=-(self.alpha * e) @ (self.kp * e),
+            damping=-r @ (self.kr * r),
+            model_residual=r @ (W - des.Yd @ theta),
+            robust=-r @ v_r,
+            cl_decrease=-self.k_theta * th @ cl.A @ th,
+            cl_residual=-self.k_theta * th @ (cl.b - cl.A @ theta),
+        )
+        gamma_t = thm1_gamma(alpha=self.alpha, kp=self.kp, kr=self.kr, kn1=self.kn1, k_theta=self.k_theta,
+                             kn2=self.kn2, stack_lambda_min=linalg.eigvalsh(cl.A)[0])
+        y2 = e @ e + r @ r + th @ th
+        return V, terms, jnp.where(gamma_t > 0, -gamma_t * y2, jnp.nan)
 
     def envelope_rate(self, m1, m2, n, p, stack_lambda_min):
         """(th01)'s envelope rate ``gamma / (2 lambda2)`` (``clx.controllers.thm1_gamma``); NaN when

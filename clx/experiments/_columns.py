@@ -11,9 +11,11 @@ THEOREM_COLUMNS = ("decay_rate_e", "decay_rate_theta", "decay_rate_y", "rate_the
 # The paper's lemma along the runs and the a-priori floor bound (clx/simulation/_lemma.py)
 LEMMA_COLUMNS = ("omega_ratio_max", "lemma_margin_own", "lemma_margin_appendix", "apriori_bound_own",
                  "apriori_bound_appendix")
+# The proof's Lyapunov step along the runs, with ``output.lyapunov`` (clx/simulation/_lyapunov.py)
+LYAPUNOV_COLUMNS = ("vdot_bound_violated_at", "vdot_breaking_term")
 FLOAT_COLUMNS = (METRIC_COLUMNS + ("kappa", "lambda_min_stack", "stack_floor", "y0_norm", "e_max", "t_end")
                  + CORRECTED_COLUMNS + THEOREM_COLUMNS + LEMMA_COLUMNS)
 INITIAL_COLUMNS = ("e0", "theta_tilde0")  # |e(0)|, |theta_tilde(0)|: the region-of-attraction axes
 # Columns of the summary table that a gain's column must not shadow (it is renamed gain_<name>).
-RESERVED_COLUMNS = (METRIC_COLUMNS + CORRECTED_COLUMNS + THEOREM_COLUMNS + LEMMA_COLUMNS
+RESERVED_COLUMNS = (METRIC_COLUMNS + CORRECTED_COLUMNS + THEOREM_COLUMNS + LEMMA_COLUMNS + LYAPUNOV_COLUMNS
                     + ("sample", "status", "kappa", "success", "assumption1", "grid_point", "ultimate_bound_holds"))

@@ -20,6 +20,7 @@ from ..controllers._conditions import run_facts
 from ._registry import CONTROLLERS
 from ..simulation._decay import MEASUREMENT_RULES
 from ..simulation._lemma import LEMMA_RULE
+from ..simulation._lyapunov import LYAPUNOV_RULE
 from ..simulation._simulate import STATUS_NAMES
 from ..stats._confidence import DEFAULT_CONFIDENCE, binomial_ci
 from ..results._store import now, read_sessions, read_summary, summary_columns
@@ -116,8 +117,8 @@ def build_manifest(plan, table, chunk_stats: list, session: dict | None) -> dict
         # the user's files that ran (path and sha256) or the Python objects given to clx.experiments.run
         user_code=user_code_record(cfg),
         facts=grid_point_facts(plan),
-        # the rules that define the measured columns (clx/simulation/_decay.py, _lemma.py), printed by the report
-        rules=dict(MEASUREMENT_RULES, lemma=LEMMA_RULE),
+        # the rules that define the measured columns (clx/simulation/_decay.py, _lemma.py, _lyapunov.py), printed by the report
+        rules=dict(MEASUREMENT_RULES, lemma=LEMMA_RULE, lyapunov=LYAPUNOV_RULE),
         git_commit=git_commit(),
         versions=versions(),
         device=device_info(),

@@ -34,12 +34,13 @@ from ..simulation._metrics import (
 from ..simulation._decay import theorem_rate_metrics
 from ..simulation._perturbation import Perturbation, PerturbationLevels
 from ..simulation._sharding import shard_batch
+from ..simulation._lyapunov import lyapunov_metrics, lyapunov_names
 from ..simulation._lemma import lemma_metrics
 from ..simulation._simulate import STATUS_NAMES, Solution, simulate
 from ..stacks._stack import schedule
 from ..systems._constants import joint_samples
 from ..results._histograms import SIGNALS, count_bins
-from ._columns import FLOAT_COLUMNS, INITIAL_COLUMNS, LEMMA_COLUMNS, THEOREM_COLUMNS
+from ._columns import FLOAT_COLUMNS, INITIAL_COLUMNS, LEMMA_COLUMNS, LYAPUNOV_COLUMNS, THEOREM_COLUMNS
 from ._sampling import Plan
 
 _COMPILED = BoundedCache("compiled batch functions by Plan.cache_key()", 4)
@@ -127,6 +128,13 @@ def measure_sample(plan: Plan, inputs: dict) -> dict:
     lo, hi = cfg.output.hist_range
     series = jnp.stack([e_norm, th_norm, sol.y_norm])  # (signal, time), in SIGNALS order
     chosen = {}
+    traj = dict(q=sol.q, dq=sol.dq, e=sol.e, tau=sol.tau, theta_hat=sol.theta_hat, theta_tilde=sol.theta_tilde,
+                y_norm=sol.y_norm)
+    if cfg.output.lyapunov:
+        columns, lyapunov = lyapunov_metrics(ctrl, system, trajectory, sol, entry_times(plan, sol_all))
+        chosen.update(columns)
+        if lyapunov is not None:
+            traj["lyapunov"] = lyapunov
     if plan.stack.online:  # the instants the policy kept, per slot (NaN: empty), and how many
         chosen = dict(stack_count=jnp.sum(sol.stack_recorded[0]), stack_times=sol.stack_times[0])
     return dict(
@@ -147,8 +155,7 @@ def measure_sample(plan: Plan, inputs: dict) -> dict:
         **corrected,
         **lemma,
         bins=log10_bins(series, lo, hi, cfg.output.hist_bins),
-        traj=dict(q=sol.q, dq=sol.dq, e=sol.e, tau=sol.tau, theta_hat=sol.theta_hat, theta_tilde=sol.theta_tilde,
-                  y_norm=sol.y_norm),
+        traj=traj,
     )
 
 
@@ -182,6 +189,14 @@ def corrected_metrics(plan: Plan, sol, theta, kappa) -> dict:
     tol = theta_star_tolerance(theta, cfg.solver.rtol, cfg.solver.atol)
     dist = jnp.linalg.norm(sol.theta_hat - theta_star, axis=-1)
     return dict(**out, **theta_star_reach(sol.ts, dist, t_complete, tol), theta_star_tol=tol)
+
+
+def lyapunov_series_names(plan: Plan) -> tuple[str, ...]:
+    """The names along the last axis of the kept trajectories' ``lyapunov`` series (the law of the
+    first sample; the names do not depend on gain values)."""
+    inputs = {k: np.asarray(v)[0] for k, v in plan.sample_inputs(plan.chunk_indices(0)[0]).items()}
+    gains = {**plan.config.fixed_gains(), **{k: inputs[f"gain.{k}"] for k in plan.gain_names}}
+    return lyapunov_names(plan.make_controller(gains), plan.system, plan.sample_trajectory(inputs))
 
 
 def batch_function(plan: Plan):
@@ -255,6 +270,10 @@ def measure_chunk(plan: Plan, c: int, fn) -> ChunkResult:
     for name in FLOAT_COLUMNS + INITIAL_COLUMNS:
         cols[name] = np.asarray(out[name], np.float64)[v]
     cols["num_steps"] = np.asarray(out["num_steps"], np.int64)[v]
+    if all(name in out for name in LYAPUNOV_COLUMNS):
+        at, term = LYAPUNOV_COLUMNS
+        cols[at] = np.asarray(out[at], np.float64)[v]
+        cols[term] = np.asarray(out[term], np.int64)[v]
     if "stack_count" in out:
         cols["stack_count"] = np.asarray(out["stack_count"], np.int64)[v]
         for k, column in enumerate(np.asarray(out["stack_times"], np.float64)[v].T):

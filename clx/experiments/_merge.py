@@ -15,6 +15,7 @@ import xarray as xr
 from ..report._plots import write_plots
 from ..results._histograms import QUANTILES, SIGNALS, histogram_quantiles
 from ._manifest import build_manifest
+from ._measure import lyapunov_series_names
 from ._recorded import recorded_config
 from ._schema import ExperimentConfig
 from ..results._files import atomic_write_bytes, atomic_write_text, read_record, reading
@@ -87,8 +88,10 @@ def _trajectories(plan, trajs: dict, table) -> xr.Dataset:
             "e_norm": (("sample", "time"), np.linalg.norm(arr["e"], axis=-1)),
             "theta_tilde_norm": (("sample", "time"), np.linalg.norm(arr["theta_tilde"], axis=-1)),
             "status": (("sample",), status),
+            **({"lyapunov": (("sample", "time", "term"), arr["lyapunov"])} if "lyapunov" in arr else {}),
         },
-        coords=dict(sample=sample, time=plan.ts, joint=np.arange(plan.n), param=np.arange(plan.p)),
+        coords=dict(sample=sample, time=plan.ts, joint=np.arange(plan.n), param=np.arange(plan.p),
+                    **({"term": list(lyapunov_series_names(plan))} if "lyapunov" in arr else {})),
         attrs=dict(name=plan.config.name, fingerprint=plan.config.fingerprint()),
     )
 

@@ -251,6 +251,8 @@ class ExperimentConfig(Strict):
         d.pop("description", None)
         d.pop("n_samples_request", None)  # the count it resolved to is n_samples
         d["output"].pop("plots", None)
+        if not d["output"].get("lyapunov"):  # off: configs from before the option keep their hash
+            d["output"].pop("lyapunov", None)
         for key in ("lockstep", "dt0"):  # at their defaults: configs from before the options keep their hash
             if not d["solver"].get(key):
                 d["solver"].pop(key, None)

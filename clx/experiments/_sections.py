@@ -162,6 +162,8 @@ class OutputConfig(Strict):
     hist_bins: int = Field(240, ge=4)
     hist_range: tuple[float, float] = (-14.0, 6.0)
     plots: bool = True
+    lyapunov: bool = Field(False, description="the theorem's V(t) and the terms of dV/dt at the saved times "
+                                                 "(laws with a `lyapunov` member; clx.simulation.LYAPUNOV_RULE)")
 
 
 class SuccessConfig(Strict):
