@@ -7,7 +7,7 @@ CORRECTED_COLUMNS = ("theta_star_error_final", "rate_theta_star", "certified_rat
                      "ultimate_bound", "t_reach_star", "rate_reach_star", "theta_star_tol")
 # Rates judged against the theorem's own rate (clx/simulation/_decay.py)
 THEOREM_COLUMNS = ("decay_rate_e", "decay_rate_theta", "decay_rate_y", "rate_theorem", "envelope_violated_at",
-                   "y_settled", "envelope_reveal_time")
+                   "envelope_margin", "y_settled", "envelope_reveal_time")
 # The paper's lemma along the runs and the a-priori floor bound (clx/simulation/_lemma.py)
 LEMMA_COLUMNS = ("omega_ratio_max", "lemma_margin_own", "lemma_margin_appendix", "apriori_bound_own",
                  "apriori_bound_appendix")

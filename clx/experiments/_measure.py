@@ -86,9 +86,25 @@ def saved_at(sol: Solution, rows: np.ndarray) -> Solution:
                        is_leaf=lambda x: x is None)
 
 
-def measure_sample(plan: Plan, inputs: dict) -> dict:
-    """Simulate and measure one sample (traceable; ``inputs`` as from ``Plan.sample_inputs``,
-    one row)."""
+@dataclasses.dataclass(frozen=True)
+class SampleRun:
+    """One sample's run as the measurement sees it: the plant, law and trajectory it was built
+    with, its solution at the output grid (``sol``) and at the grid plus the recording instants
+    (``sol_all``), and the theorem's constants ``kappa`` and envelope rate (NaN: none)."""
+
+    system: object
+    controller: object
+    trajectory: object
+    sol_all: Solution
+    sol: Solution
+    kappa: object
+    rate: object
+
+
+def simulate_sample(plan: Plan, inputs: dict) -> SampleRun:
+    """Build and simulate one sample (traceable; ``inputs`` as from ``Plan.sample_inputs``, one
+    row): the one simulate call of a batch, read by ``measure_sample`` and by the falsification
+    search (``clx.experiments.falsify``)."""
     cfg = plan.config
     system = eqx.tree_at(lambda s: s.theta, plan.system, inputs["theta"])
     gains = {**cfg.fixed_gains(), **{k: inputs[f"gain.{k}"] for k in plan.gain_names}}
@@ -106,17 +122,27 @@ def measure_sample(plan: Plan, inputs: dict) -> dict:
         perturbation=sample_perturbation(plan, inputs),
     )
     sol = saved_at(sol_all, grid.output_rows)
-    lemma = lemma_metrics(ctrl, system, trajectory, sol_all, entry_times(plan, sol_all), joint_samples(plan.system))
-    e_norm = jnp.linalg.norm(sol.e, axis=-1)
-    th_norm = jnp.linalg.norm(sol.theta_tilde, axis=-1)
     try:
         kappa = jnp.asarray(ctrl.kappa(inputs["m1"], inputs["m2"], plan.n, plan.p), jnp.float64)
     except NotImplementedError:
         kappa = jnp.asarray(jnp.nan)
-    metrics = run_metrics(sol.ts, e_norm, th_norm, sol.y_norm, kappa, sol.status)
     rate = jnp.asarray(ctrl.envelope_rate(inputs["m1"], inputs["m2"], plan.n, plan.p, sol.lambda_min_stack),
                        jnp.float64)
-    metrics.update(theorem_rate_metrics(sol.ts, e_norm, th_norm, sol.y_norm, kappa, rate, sol.status))
+    return SampleRun(system, ctrl, trajectory, sol_all, sol, kappa, rate)
+
+
+def measure_sample(plan: Plan, inputs: dict) -> dict:
+    """Simulate and measure one sample (traceable; ``inputs`` as from ``Plan.sample_inputs``,
+    one row)."""
+    cfg = plan.config
+    run = simulate_sample(plan, inputs)
+    system, ctrl, trajectory, sol_all, sol, kappa = (run.system, run.controller, run.trajectory, run.sol_all,
+                                                     run.sol, run.kappa)
+    lemma = lemma_metrics(ctrl, system, trajectory, sol_all, entry_times(plan, sol_all), joint_samples(plan.system))
+    e_norm = jnp.linalg.norm(sol.e, axis=-1)
+    th_norm = jnp.linalg.norm(sol.theta_tilde, axis=-1)
+    metrics = run_metrics(sol.ts, e_norm, th_norm, sol.y_norm, kappa, sol.status)
+    metrics.update(theorem_rate_metrics(sol.ts, e_norm, th_norm, sol.y_norm, kappa, run.rate, sol.status))
     success = sol.status == 0
     if cfg.success.e_final is not None:
         success &= metrics["e_final"] <= cfg.success.e_final

@@ -29,6 +29,7 @@ import pandas as pd
 import xarray as xr
 
 from . import _verdicts as V
+from ._falsification import is_replay
 from .._errors import FolderError
 from .._yaml import read_yaml_file
 from ..results._files import read_record, reading
@@ -155,7 +156,7 @@ def find_folders(dirs) -> list[pathlib.Path]:
         elif (d / "plan.json").exists():
             raise MissingFactsError(incomplete_message(d))
         else:
-            out += sorted(p.parent for p in d.rglob("summary.parquet"))
+            out += sorted(p.parent for p in d.rglob("summary.parquet") if not is_replay(p.parent))
     seen, unique = set(), []
     for p in out:
         r = p.resolve()

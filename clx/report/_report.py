@@ -17,6 +17,7 @@ import click
 
 from . import _sections as S
 from .._errors import ConfigError
+from ._falsification import falsification_section, find_falsifications
 from ._inputs import MissingFactsError, load_folders
 from ._robustness import robustness, what_holds
 from ._stack_sections import stack
@@ -36,6 +37,7 @@ def write_report(rep: Writer) -> pathlib.Path:
     robustness(rep)
     what_holds(rep)
     S.paper_flaws(rep)
+    falsification_section(rep, getattr(rep, "falsifications", []))
     S.summary(rep)
     rep.out.write_text("\n".join(rep.lines) + "\n")
     return rep.out
@@ -51,7 +53,9 @@ def report(dirs, out=None) -> pathlib.Path:
     folders = load_folders(dirs)
     out = pathlib.Path(out) if out is not None else dirs[0] / "report.md"
     out.parent.mkdir(parents=True, exist_ok=True)
-    return write_report(Writer(folders, out))
+    rep = Writer(folders, out)
+    rep.falsifications = find_falsifications(dirs)  # clx falsify folders: a line per searched claim
+    return write_report(rep)
 
 
 @click.command("report")

@@ -24,6 +24,7 @@ import jax.numpy as jnp
 
 from .. import _linalg as linalg
 from ._metrics import NOISE_FLOOR, fitted_rate
+from ._robustness_score import envelope_score
 from .._types import Array, Float, Scalar
 
 TAIL_FRACTION = 0.2
@@ -151,7 +152,9 @@ def theorem_rate_metrics(ts, e_norm, theta_tilde_norm, y_norm, kappa, rate, stat
     """The per-sample columns that judge a run against its theorem's rate (``DECAY_RULE``,
     ``ENVELOPE_RULE``): ``decay_rate_e``, ``decay_rate_theta``, ``decay_rate_y`` (decay-phase fits);
     ``rate_theorem`` (the theorem's ``c``, NaN when it gives none); ``envelope_violated_at`` (first
-    violation of the envelope with ``kappa`` and ``c``, NaN: none); ``y_settled`` (the level ``|y|``
+    violation of the envelope with ``kappa`` and ``c``, NaN: none); ``envelope_margin`` (the exact
+    robustness score of the envelope, ``clx.simulation._robustness_score``: negative exactly when
+    ``envelope_violated_at`` is a time); ``y_settled`` (the level ``|y|``
     settles at); ``envelope_reveal_time``. A failed run has NaN everywhere except its violation
     time (a run that diverges violates the envelope)."""
     failed = status != 0
@@ -163,6 +166,7 @@ def theorem_rate_metrics(ts, e_norm, theta_tilde_norm, y_norm, kappa, rate, stat
         decay_rate_y=jnp.where(failed, nan, decay_rate(ts, y_norm)),
         rate_theorem=jnp.asarray(rate, ts.dtype),
         envelope_violated_at=envelope_violation_time(ts, y_norm, kappa, rate),
+        envelope_margin=envelope_score(ts, y_norm, kappa, rate),
         y_settled=jnp.where(failed, nan, level),
         envelope_reveal_time=jnp.where(failed, nan, envelope_reveal_time(y_norm[0], kappa, rate, level)),
     )
