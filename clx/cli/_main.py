@@ -227,6 +227,35 @@ def run(config, out, overrides, progress, process_index, process_count, in_proce
 
 
 @main.command()
+@click.argument("config", type=click.Path(dir_okay=False))
+@click.option("--out", type=click.Path(file_okay=False), required=True, help="the falsification folder")
+@click.option("--budget", type=int, default=200, show_default=True, help="simulations the search may use")
+@click.option("--method", type=click.Choice(["gradient", "cmaes", "random"]), default="gradient", show_default=True)
+@click.option("--claim", type=click.Choice(["envelope", "theta_convergence", "tracking"]), default="envelope",
+              show_default=True)
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--batch", type=int, default=16, show_default=True,
+              help="candidates per batched call (gradient restarts, CMA-ES population, random draws)")
+@click.option("--no-random", is_flag=True, help="skip the comparison with random sampling at the same budget")
+@click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE", help=_SET_HELP)
+def falsify(config, out, budget, method, claim, seed, batch, no_random, overrides):
+    """Search CONFIG's sampled inputs for a counterexample to a claim; replay the best one (docs/falsification.md)."""
+    import json
+
+    from ..experiments._falsify import falsify as run_falsify
+
+    _prepare_jax()
+    try:
+        folder = run_falsify(config, out, claim=claim, method=method, budget=budget, seed=seed, batch=batch,
+                             compare_random=not no_random, overrides=overrides)
+    except (ConfigError, ValueError) as err:
+        _fail(err)
+    result = json.loads((pathlib.Path(folder) / "falsify.json").read_text())
+    click.echo(result["line"])
+    click.echo(f"wrote {folder} (replay: clx run {pathlib.Path(folder) / result['replay']})")
+
+
+@main.command()
 @click.argument("folder", type=click.Path(file_okay=False, exists=True))
 @click.option("--progress/--no-progress", default=True)
 @click.option("--in-process", is_flag=True, help="compute in this process (default: a watched worker process)")

@@ -17,6 +17,10 @@ measurement, ``shard_batch`` / ``sharded_vmap`` split a batch over a host's devi
 from ._cache import cache_dir as cache_dir, enable_compilation_cache as enable_compilation_cache
 from .._errors import ConfigError as ConfigError
 from ..results._histograms import histogram_quantiles as histogram_quantiles
+from ._falsify import CLAIMS as CLAIMS, falsify as falsify
+from ._search import (
+    SearchResult as SearchResult, SearchSpace as SearchSpace, Scores as Scores, search as search,
+)
 from ._jax_setup import configure_xla_cpu as configure_xla_cpu, split_host_devices as split_host_devices
 from ._loading import load_config as load_config
 from ._measure import batch_function as batch_function, measure_sample as measure_sample

@@ -36,6 +36,7 @@ from ..report._falsification import falsification_line
 from ..report._verdicts import ASYMPTOTIC_REDUCTION, E_ABS_TOL, ZERO_TOL
 from ..results._store import read_summary
 from ..simulation._robustness_score import SCORE_RULE, envelope_score, final_margin, smooth_envelope_score
+from ._jax_setup import prepare_jax
 from ._loading import load_config
 from ._measure import simulate_sample
 from ._runner import run_experiment
@@ -210,6 +211,7 @@ def falsify(config, out, *, claim: str = "envelope", method: str = "gradient", b
         raise ValueError(f"unknown search method {method!r}; allowed: {', '.join(METHODS)}")
     if not int(budget) >= 1:
         raise ValueError(f"the simulation budget must be a positive integer, got {budget}")
+    prepare_jax()  # the XLA flag before the first computation, then float64
     cfg = load_config(config, overrides)
     out = pathlib.Path(out)
     request = dict(fingerprint=cfg.fingerprint(), claim=claim, method=method, budget=int(budget), seed=int(seed),
