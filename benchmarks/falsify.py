@@ -46,13 +46,17 @@ def main(argv=None) -> dict:
     p.add_argument("--out", type=pathlib.Path, default=ROOT / "runs" / "bench-falsify")
     p.add_argument("--set", dest="overrides", action="append", default=[], help="config override, e.g. t1=100")
     p.add_argument("--methods", default="random,cmaes,gradient")
+    p.add_argument("--stop-at-counterexample", action="store_true",
+                   help="stop each search at its first counterexample (default: use the whole budget to find the "
+                        "most negative score, the deepest violation)")
     args = p.parse_args(argv)
     results = {}
     curves = {}
     for method in args.methods.split(","):
         t0 = time.perf_counter()
         folder = ex.falsify(CONFIG, args.out / method, method=method, budget=args.budget, seed=args.seed,
-                            batch=args.batch, compare_random=False, overrides=args.overrides)
+                            batch=args.batch, compare_random=False, overrides=args.overrides,
+                            **({} if method == "random" else dict(stop_at_counterexample=args.stop_at_counterexample)))
         wall = time.perf_counter() - t0
         rec = json.loads((folder / "falsify.json").read_text())
         curves[method] = history(folder)[method]
@@ -69,6 +73,7 @@ def main(argv=None) -> dict:
               f"{r.get('random_simulations_to_same_margin')}  search {r['search_wall_s']:.1f} s "
               f"(total {r['total_wall_s']:.1f} s)")
     report = dict(config=str(CONFIG.relative_to(ROOT)), budget=args.budget, batch=args.batch, seed=args.seed,
+                  stop_at_counterexample=args.stop_at_counterexample,
                   overrides=args.overrides, machine=platform.processor() or platform.machine(), results=results)
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "falsify_bench.json").write_text(json.dumps(report, indent=2))

@@ -160,13 +160,13 @@ def assert_refused(config, path, fragments):
 
 def falsify_config() -> dict:
     """A tiny Theorem 1 batch inside (kn01)/(kn02) with a box on q0, theta and kp: what the
-    falsification tests search (short horizon, three recording instants, tsit5: a quick compile)."""
+    falsification tests search (short horizon, five recording instants, tsit5: a quick compile)."""
     return dict(
-        name="falsify-tiny", seed=0, n_samples=2, chunk_size=2, t1=1.0, output=dict(n_save=11, plots=False),
+        name="falsify-tiny", seed=0, n_samples=2, chunk_size=2, t1=2.5, output=dict(n_save=26, plots=False),
         system=dict(name="two_link_planar"), trajectory=dict(name="sinusoid_ramp"),
         controller=dict(name="fsfb", gains=dict(alpha=2.0, kp={"uniform": [15.0, 25.0]}, kr=20.0, gamma=5.0,
                                                 k_theta=1.0, beta=5.0, kn1=0.125, kn2=2.384)),
-        stack=dict(times=[0.2, 0.5, 0.8]),
+        stack=dict(times={"linspace": [0.5, 2.0, 5]}),
         sampling=dict(q0={"uniform": [-0.5, 0.5]}, theta_hat0=0.0, theta={"relative_uniform": 0.2}),
         solver=dict(method="tsit5", rtol=1e-8, atol=1e-10),
     )

@@ -151,10 +151,44 @@ def test_a_finished_folder_of_another_search_is_refused(tmp_path):
     cfg = ex.load_config(falsify_config())
     (tmp_path / "falsify.json").write_text(json.dumps(dict(
         fingerprint="another", claim="envelope", method="random", budget=4, seed=0, compare_random=True,
-        temperature=1e-4)))
+        temperature=1e-4, starts_from=None, options={})))
     with pytest.raises(clx.experiments.ConfigError, match="fingerprint"):
         ex.falsify(cfg, tmp_path, method="random", budget=4)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["falsify.json"]  # nothing was computed
+
+
+def test_report_line_per_falsification(tmp_path):
+    from clx.report._falsification import falsification_line, find_falsifications, is_replay
+
+    base = dict(claim="envelope", method="gradient", config_name="c", replay="counterexample.yaml",
+                search=dict(simulations=40, first_counterexample=12), random=dict(best_score=0.5),
+                random_simulations_to_best=None)
+    refuted = falsification_line(dict(base, exact_score=-0.25))
+    assert "refuted by a counterexample after 12 simulations" in refuted and "counterexample.yaml" in refuted
+    held = falsification_line(dict(base, exact_score=0.75, search=dict(simulations=40, first_counterexample=None)))
+    assert "no counterexample in 40 simulations (best margin 0.75)" in held
+    assert "diverged" not in falsification_line(dict(base, exact_score="-inf"))  # a diverged run: -inf refutes
+    assert "refuted" in falsification_line(dict(base, exact_score="-inf"))
+    (tmp_path / "f" / "replay").mkdir(parents=True)
+    (tmp_path / "f" / "falsify.json").write_text(json.dumps(dict(base, exact_score=1.0)))
+    assert is_replay(tmp_path / "f" / "replay") and not is_replay(tmp_path / "f")
+    assert [p.name for p, _ in find_falsifications([tmp_path])] == ["f"]
+
+
+def test_starts_from_a_results_folder_are_its_worst_runs(tmp_path):
+    import pandas as pd
+
+    from clx.experiments._falsify import search_layout, worst_runs
+
+    plan = ex.make_plan(ex.load_config(falsify_config()), "unused")
+    space, layout, _ = search_layout(plan)
+    rng = np.random.default_rng(0)
+    X = space.point(rng.uniform(size=(5, space.dim)))
+    margin = np.array([3.0, -1.0, np.nan, 0.5, -2.0])
+    cols = {name.replace("[", "_").replace("]", "").replace("gain.", ""): X[:, i] for i, name in enumerate(space.names)}
+    pd.DataFrame(dict(cols, envelope_margin=margin)).to_parquet(tmp_path / "summary.parquet")
+    starts = worst_runs(plan, layout, "envelope", tmp_path, 2)
+    assert starts.tolist() == X[[4, 1]].tolist()  # lowest exact score first, each coordinate from its column
 
 
 # -- behind slow: the gradient through simulate, and the replay
@@ -172,14 +206,17 @@ def test_smooth_score_gradient_matches_central_differences():
     names = list(space.names)
     for name in ("q0[0]", "theta[3]", "gain.kp"):  # an initial condition, a theta entry, a gain
         i = names.index(name)
-        h = 1e-5 * max(1.0, abs(x[i]))
+        h = 1e-4 * max(1.0, abs(x[i]))
         up, down = x.copy(), x.copy()
         up[i] += h
         down[i] -= h
         value_up, _, _ = scorer.smooth_grad(up[None])
         value_down, _, _ = scorer.smooth_grad(down[None])
         fd = (value_up[0] - value_down[0]) / (2 * h)
-        assert grad[0, i] == pytest.approx(fd, rel=1e-4, abs=1e-8), name
+        # the gradient is the discrete solve's; the differences also see the step control move
+        # (tolerance 1e-8 on a score of ~1e2): agreement to 1e-3 relative, not to rounding
+        assert grad[0, i] == pytest.approx(fd, rel=1e-3, abs=1e-8), name
+        assert abs(fd) > 1e-3  # the entry moves the score: a lost gradient (zero) would fail
 
 
 @pytest.mark.slow

@@ -237,8 +237,10 @@ def run(config, out, overrides, progress, process_index, process_count, in_proce
 @click.option("--batch", type=int, default=16, show_default=True,
               help="candidates per batched call (gradient restarts, CMA-ES population, random draws)")
 @click.option("--no-random", is_flag=True, help="skip the comparison with random sampling at the same budget")
+@click.option("--from-results", "starts_from", type=click.Path(file_okay=False, exists=True), default=None,
+              help="a results folder of CONFIG: the gradient search starts from its worst runs")
 @click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE", help=_SET_HELP)
-def falsify(config, out, budget, method, claim, seed, batch, no_random, overrides):
+def falsify(config, out, budget, method, claim, seed, batch, no_random, starts_from, overrides):
     """Search CONFIG's sampled inputs for a counterexample to a claim; replay the best one (docs/falsification.md)."""
     import json
 
@@ -247,7 +249,7 @@ def falsify(config, out, budget, method, claim, seed, batch, no_random, override
     _prepare_jax()
     try:
         folder = run_falsify(config, out, claim=claim, method=method, budget=budget, seed=seed, batch=batch,
-                             compare_random=not no_random, overrides=overrides)
+                             compare_random=not no_random, overrides=overrides, starts_from=starts_from)
     except (ConfigError, ValueError) as err:
         _fail(err)
     result = json.loads((pathlib.Path(folder) / "falsify.json").read_text())

@@ -191,6 +191,27 @@ def _put(d: dict, name: str, value: np.ndarray) -> None:
         d["sampling"][name] = value
 
 
+def worst_runs(plan: Plan, layout: list, claim: str, folder, count: int) -> np.ndarray:
+    """The points of the ``count`` runs of a results folder (a Monte Carlo of the same inputs)
+    with the lowest exact score of ``claim``: where the gradient search starts."""
+    if plan.config.sampling.q0_relative_to_desired:
+        raise ValueError("starting from a results folder needs q0 as sampled (q0_relative_to_desired is on)")
+    size = sum(int(np.prod(shape, dtype=np.int64)) for _, shape, _ in layout)
+    where = {name: np.full((1,) + shape, -1.0) for name, (_, shape, _) in plan.inputs_spec.items()}
+    where.update({name: np.arange(start, start + int(np.prod(shape, dtype=np.int64)), dtype=float).reshape((1,) + shape)
+                  for name, shape, start in layout})  # each searched entry's column -> its coordinate
+    columns = {col: int(v[0]) for col, v in plan.input_columns(where).items() if v[0] >= 0}
+    table = read_summary(folder, columns=None)
+    missing = sorted(set(columns) - set(table.columns))
+    if missing:
+        raise ValueError(f"{folder}: its summary has no column {missing[0]!r}: not a run of these inputs")
+    order = np.argsort(np.nan_to_num(summary_score(claim, table), nan=np.inf), kind="stable")[:count]
+    X = np.empty((len(order), size))
+    for col, i in columns.items():
+        X[:, i] = table[col].to_numpy(float)[order]
+    return X
+
+
 def replay_score(claim: str, folder) -> float:
     """The exact score of ``claim`` in a one-run results folder (a replayed counterexample)."""
     table = read_summary(folder, columns=None)
@@ -199,12 +220,14 @@ def replay_score(claim: str, folder) -> float:
 
 def falsify(config, out, *, claim: str = "envelope", method: str = "gradient", budget: int = 200, seed: int = 0,
             compare_random: bool = True, overrides=(), batch: int | None = None, starts=None,
-            temperature: float = SMOOTH_TEMPERATURE, **options) -> pathlib.Path:
+            temperature: float = SMOOTH_TEMPERATURE, starts_from=None, **options) -> pathlib.Path:
     """Search ``config``'s bounded inputs for a counterexample to ``claim`` (``CLAIMS``) with
     ``method`` (``gradient``, ``cmaes``, ``random``) within ``budget`` simulations, then replay
     the best candidate with ``clx run`` and write the folder ``out`` (module docstring). With
     ``compare_random``, random sampling gets the same budget. ``starts``: the gradient method's
-    start points (rows of the box, e.g. a Monte Carlo's worst runs). Returns ``out``."""
+    start points (rows of the box); ``starts_from``: a results folder of the same inputs, whose
+    ``batch`` worst runs (lowest exact score) are the starts. ``options`` go to the search
+    (``clx.experiments.search``, e.g. ``stop_at_counterexample=False``). Returns ``out``."""
     if claim not in CLAIMS:
         raise ValueError(f"unknown claim {claim!r}; allowed: {', '.join(CLAIMS)}")
     if method not in METHODS:
@@ -215,7 +238,9 @@ def falsify(config, out, *, claim: str = "envelope", method: str = "gradient", b
     cfg = load_config(config, overrides)
     out = pathlib.Path(out)
     request = dict(fingerprint=cfg.fingerprint(), claim=claim, method=method, budget=int(budget), seed=int(seed),
-                   compare_random=bool(compare_random), temperature=float(temperature))
+                   compare_random=bool(compare_random), temperature=float(temperature),
+                   starts_from=None if starts_from is None else str(starts_from),
+                   options={k: v for k, v in sorted(options.items()) if isinstance(v, (bool, int, float, str))})
     done = _finished(out, request)
     if done:
         return out
@@ -226,6 +251,8 @@ def falsify(config, out, *, claim: str = "envelope", method: str = "gradient", b
     option = dict(options)
     if method == "gradient":
         option.setdefault("restarts", batch)
+        if starts_from is not None:
+            starts = worst_runs(plan, layout, claim, starts_from, batch)
         if starts is not None:
             option["starts"] = starts
     elif method == "cmaes":
