@@ -162,7 +162,7 @@ def measure_sample(plan: Plan, inputs: dict) -> dict:
         if lyapunov is not None:
             traj["lyapunov"] = lyapunov
     if plan.stack.online:  # the instants the policy kept, per slot (NaN: empty), and how many
-        chosen = dict(stack_count=jnp.sum(sol.stack_recorded[0]), stack_times=sol.stack_times[0])
+        chosen.update(stack_count=jnp.sum(sol.stack_recorded[0]), stack_times=sol.stack_times[0])
     return dict(
         **chosen,
         status=sol.status,
