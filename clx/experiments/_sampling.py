@@ -31,6 +31,7 @@ from ._sampled import Sampled, can_be_nonzero
 from ._jax_setup import enable_x64
 from ._schema import ExperimentConfig
 from ._sections import perturbation_entries
+from ._shells import SHELL_DIRECTIONS, place_on_shells, shell_entries, unit_direction
 from ._plant_params import PlantArguments, argument_shape
 from ._user_sections import entry_shape
 
@@ -116,6 +117,7 @@ class Plan:
     trajectory_fixed: dict = dataclasses.field(default_factory=dict)
     plant_arguments: PlantArguments | None = None  # system factory arguments drawn per run
     nominals: dict = dataclasses.field(default_factory=dict)  # input name -> what its relative forms scale
+    _shell_jit: object = None
 
     # -- sizes
     @property
@@ -216,10 +218,26 @@ class Plan:
             out["theta"] = np.ascontiguousarray(self.plant_arguments.theta(drawn))
         if cfg.sampling.q0_relative_to_desired:
             out["q0"] = out["q0"] + self.desired_q0(out)
+        if cfg.sampling.shell is not None:  # q0 (and theta_hat0) on the shells (clx.experiments._shells)
+            out = place_on_shells(out, self.shell_directions(j), self.desired_q0(out))
         out["m1"], out["m2"] = plant_inertia_bounds(self.system, out["theta"], self.bounds_cache)
         if self.perturbed:
             out["perturbation_key"] = self.perturbation_keys(j)
         return out
+
+    def shell_directions(self, j: np.ndarray) -> dict[str, np.ndarray]:
+        """The unit directions of each repetition ``j`` on the shells (``SHELL_DIRECTIONS``)."""
+        if self._shell_jit is None:
+            seed, dims = self.config.seed, {"e0": self.n, "theta_tilde0": self.p}
+            names = list(shell_entries(self.config.sampling.shell))
+
+            def one(jj):
+                key = jax.random.fold_in(jax.random.PRNGKey(seed), jj)
+                return {k: unit_direction(jax.random.fold_in(key, input_key(SHELL_DIRECTIONS[k])), dims[k])
+                        for k in names}
+
+            self._shell_jit = jax.jit(jax.vmap(one))
+        return {k: np.asarray(v) for k, v in self._shell_jit(jnp.asarray(j)).items()}
 
     def desired_q0(self, inputs: dict) -> np.ndarray:
         """``q_d(0)`` of each sample's trajectory (host values, one row per sample)."""
@@ -267,7 +285,7 @@ class Plan:
             if name == "dq0" and not self.config.sampling.violate_assumption1:
                 continue
             base = name[len("gain."):] if name.startswith("gain.") else name.replace("trajectory.", "trajectory_", 1)
-            base = base.replace("system.", "system_", 1)
+            base = base.replace("system.", "system_", 1).replace("shell.", "shell_", 1)
             base = base[len("perturbation."):] if base.startswith("perturbation.") else base
             if name.startswith("gain.") and base in RESERVED_COLUMNS:
                 base = f"gain_{base}"
@@ -313,6 +331,9 @@ def make_plan(config: ExperimentConfig, out) -> Plan:
     for name, s in perturbation_entries(config.perturbation).items():  # every level is a column
         axis = grid_axes.index(f"perturbation.{name}") if s.is_grid else None
         spec[f"perturbation.{name}"] = (s, (), axis)
+    for name, s in shell_entries(config.sampling.shell).items():  # the radii, scalars per sample
+        axis = grid_axes.index(f"sampling.shell.{name}") if s.is_grid else None
+        spec[f"shell.{name}"] = (s, (), axis)
     trajectory = config.build_trajectory()
     traj_fixed, traj_sampled = config.trajectory_params()
     for name, s in traj_sampled.items():

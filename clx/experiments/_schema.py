@@ -37,7 +37,10 @@ Schema (defaults in brackets)::
     sampling:   q0 [0.0], theta ["nominal"], theta_hat0 [0.0], dq0 [0.0],
                 violate_assumption1: bool [false]  (needed to give a non-zero dq0),
                 q0_relative_to_desired: bool [false]  (q(0) = q_d(0) + the q0 draw; the q0_* columns
-                hold q(0))
+                hold q(0)),
+                shell: null | {e0: radius, theta_tilde0: null | radius}  initial errors on spheres
+                |e(0)| = e0, |theta_tilde(0)| = theta_tilde0, directions uniform (``shells.py``);
+                each radius a sampled scalar >= 0 (a grid sweeps shells); replaces q0 (and theta_hat0)
     solver:     {method [auto] (auto | tsit5 | kencarp5 | kencarp5_arm | kencarp4 | etdrk4 | rodas5 | rodas5p | euler),
                  rtol [1e-6], atol [1e-8], max_steps [100000], divergence_bound [1e6],
                  lockstep [false] (every run of a chunk takes the chunk's steps: see clx.simulate),
@@ -80,6 +83,7 @@ from ._sampled import Sampled, plain_data
 from ._sections import (ControllerConfig, LinspaceTimes, OutputConfig, PerturbationConfig, SampleSizeRequest,
                        SamplingConfig, SolverConfig, StackConfig, Strict, SuccessConfig, SystemConfig, TrajectoryConfig,
                        not_a_bool, perturbation_entries, request_problem, resolve_n_samples)
+from ._shells import shell_entries
 from . import _user_sections as user_sections
 
 
@@ -144,6 +148,7 @@ class ExperimentConfig(Strict):
         axes = [(f"controller.gains.{k}", v) for k, v in self.controller.gains.items() if v.is_grid]
         axes += [(f"sampling.{k}", v) for k, v in self.sampling.entries().items() if v.is_grid]
         axes += [(f"perturbation.{k}", v) for k, v in perturbation_entries(self.perturbation).items() if v.is_grid]
+        axes += [(f"sampling.shell.{k}", v) for k, v in shell_entries(self.sampling.shell).items() if v.is_grid]
         return axes
 
     @property
@@ -233,6 +238,10 @@ class ExperimentConfig(Strict):
         d["chunk_size"] = self.resolved_chunk_size
         if d.get("n_samples_request") is None:
             d.pop("n_samples_request", None)
+        if d["sampling"].get("shell", 0) is None:
+            d["sampling"].pop("shell")  # no shells: the config and fingerprint from before the option
+        elif d["sampling"]["shell"].get("theta_tilde0", 0) is None:
+            d["sampling"]["shell"].pop("theta_tilde0")
         if d.get("perturbation", 0) is None:
             d.pop("perturbation")  # no section: the exact loop, and the fingerprint of a config without it
         if import_user_code or not user_sections.is_user_controller(self):

@@ -8,12 +8,13 @@ import dataclasses
 from typing import Annotated, Any, Literal
 
 import numpy as np
-from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, PlainSerializer, ValidationInfo
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, PlainSerializer, ValidationInfo, model_validator
 
 from ..simulation._solver_choice import SOLVERS
 from ..stacks._policy import FixedInstants, SingularValueMax, SlidingWindow, ThresholdNovelty
 from ..stats._confidence import chernoff_sample_size
-from ._sampled import Sampled, SampledGain, SampledInput, SampledParam, as_array, as_number, parse_sampled
+from ._sampled import (Sampled, SampledGain, SampledInput, SampledParam, as_array, as_number, can_be_nonzero,
+                       parse_sampled)
 
 
 class Strict(BaseModel):
@@ -133,6 +134,29 @@ class StackConfig(Strict):
         return np.asarray(self.times, float)
 
 
+def _parse_radius(raw):
+    """A shell radius: a sampled scalar (a number, a distribution but normal, a grid), never negative."""
+    value = parse_sampled(raw, relative=False, normal=False, what="a shell radius")
+    if value.shape() != ():
+        raise ValueError(f"a shell radius is a scalar, got shape {value.shape()}")
+    if any(float(v) < 0 for v in value.support()):
+        raise ValueError(f"a shell radius must be >= 0, got {value.raw!r}")
+    return value
+
+
+SampledRadius = Annotated[Any, BeforeValidator(_parse_radius),
+                          PlainSerializer(lambda s: s.raw if isinstance(s, Sampled) else s, return_type=Any)]
+
+
+class ShellConfig(Strict):
+    """``sampling.shell``: radii of the initial errors in the theorem's coordinates, directions
+    uniform on each sphere (``clx.experiments._shells``)."""
+
+    e0: SampledRadius = Field(description="|e(0)|: q(0) = q_d(0) - e0 u, u uniform on the unit sphere")
+    theta_tilde0: SampledRadius | None = Field(
+        None, description="|theta_tilde(0)|: theta_hat(0) = theta - theta_tilde0 v (null: sampling.theta_hat0)")
+
+
 class SamplingConfig(Strict):
     q0: SampledInput = Field(default_factory=lambda: parse_sampled(0.0, relative=False))
     theta: SampledParam = Field(default_factory=lambda: parse_sampled("nominal", relative=True))
@@ -140,6 +164,23 @@ class SamplingConfig(Strict):
     dq0: SampledInput = Field(default_factory=lambda: parse_sampled(0.0, relative=False))
     violate_assumption1: bool = False
     q0_relative_to_desired: bool = Field(False, description="q(0) = q_d(0) + the q0 draw")
+    shell: ShellConfig | None = None
+
+    @model_validator(mode="after")
+    def _shell_owns_its_inputs(self):
+        """With a shell the shell sets q(0) (and theta_hat(0) with theta_tilde0): no second source."""
+        if self.shell is None:
+            return self
+        clash = [] if (self.q0.kind == "fixed" and not can_be_nonzero(self.q0)) else ["q0"]
+        if self.q0_relative_to_desired:
+            clash.append("q0_relative_to_desired")
+        if self.shell.theta_tilde0 is not None and not (self.theta_hat0.kind == "fixed"
+                                                        and not can_be_nonzero(self.theta_hat0)):
+            clash.append("theta_hat0")
+        if clash:
+            raise ValueError(f"shell sets q(0){' and theta_hat(0)' if self.shell.theta_tilde0 is not None else ''}; "
+                             f"leave {', '.join('sampling.' + c for c in clash)} out (at its default)")
+        return self
 
     def entries(self) -> dict[str, Sampled]:
         return {"q0": self.q0, "theta": self.theta, "theta_hat0": self.theta_hat0, "dq0": self.dq0}
