@@ -191,6 +191,15 @@ def check_semantics(config: ExperimentConfig) -> list[tuple[str, str]]:
     if config.sampling.violate_assumption1 and not can_be_nonzero(config.sampling.dq0):
         problems.append(("sampling.violate_assumption1", "is true but sampling.dq0 is zero: give the dq0 to apply"))
 
+    if config.actuator is not None and np.shape(config.actuator.torque_limit) not in ((), (n,)):
+        problems.append(("actuator.torque_limit", f"has {np.size(config.actuator.torque_limit)} entries; expected a "
+                                                  f"number or {n} (one per joint)"))
+
+    a = config.success.attraction
+    if a is not None and a.settle_time is not None and not a.settle_time < config.t1:
+        problems.append(("success.attraction.settle_time", f"{a.settle_time:g} must be < t1 = {config.t1:g} (the run "
+                                                           "must be seen inside the ball)"))
+
     if not any(path.startswith(("sampling.theta", "system")) for path, _ in problems):
         problems += check_plants(system, config.sampling.theta)
 

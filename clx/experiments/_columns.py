@@ -13,7 +13,9 @@ LEMMA_COLUMNS = ("omega_ratio_max", "lemma_margin_own", "lemma_margin_appendix",
                  "apriori_bound_appendix")
 FLOAT_COLUMNS = (METRIC_COLUMNS + ("kappa", "lambda_min_stack", "stack_floor", "y0_norm", "e_max", "t_end")
                  + CORRECTED_COLUMNS + THEOREM_COLUMNS + LEMMA_COLUMNS)
+# The region's criterion (clx/simulation/_attraction.py), only with success.attraction
+ATTRACTION_COLUMNS = ("attracted", "e_tail_max")
 INITIAL_COLUMNS = ("e0", "theta_tilde0")  # |e(0)|, |theta_tilde(0)|: the region-of-attraction axes
 # Columns of the summary table that a gain's column must not shadow (it is renamed gain_<name>).
 RESERVED_COLUMNS = (METRIC_COLUMNS + CORRECTED_COLUMNS + THEOREM_COLUMNS + LEMMA_COLUMNS
-                    + ("sample", "status", "kappa", "success", "assumption1", "grid_point", "ultimate_bound_holds"))
+                    + ATTRACTION_COLUMNS + ("sample", "status", "kappa", "success", "assumption1", "grid_point", "ultimate_bound_holds"))

@@ -30,6 +30,7 @@ from ..simulation._metrics import (
     theta_star_reach,
     theta_star_tolerance,
 )
+from ..simulation._attraction import attraction_metrics
 from ..simulation._decay import theorem_rate_metrics
 from ..simulation._perturbation import Perturbation, PerturbationLevels
 from ..simulation._sharding import shard_batch
@@ -104,6 +105,7 @@ def measure_sample(plan: Plan, inputs: dict) -> dict:
         max_steps=cfg.solver.max_steps, divergence_bound=cfg.solver.divergence_bound,
         solver=cfg.solver.method, lockstep=cfg.solver.lockstep, dt0=cfg.solver.dt0, save_state=True,
         perturbation=sample_perturbation(plan, inputs),
+        torque_limit=None if cfg.actuator is None else jnp.asarray(cfg.actuator.torque_limit, jnp.float64),
     )
     sol = saved_at(sol_all, grid.output_rows)
     lemma = lemma_metrics(ctrl, system, trajectory, sol_all, entry_times(plan, sol_all), joint_samples(plan.system))
@@ -122,6 +124,11 @@ def measure_sample(plan: Plan, inputs: dict) -> dict:
         success &= metrics["e_final"] <= cfg.success.e_final
     if cfg.success.theta_tilde_final is not None:
         success &= metrics["theta_tilde_final"] <= cfg.success.theta_tilde_final
+    if cfg.success.attraction is not None:  # the region's criterion, apart from the floor
+        chosen_attraction = attraction_metrics(sol.ts, e_norm, sol.status, ball=cfg.success.attraction.ball,
+                                               settle_time=cfg.settle_time)
+    else:
+        chosen_attraction = {}
     corrected = corrected_metrics(plan, sol, system.theta, kappa)
     lo, hi = cfg.output.hist_range
     series = jnp.stack([e_norm, th_norm, sol.y_norm])  # (signal, time), in SIGNALS order
@@ -130,6 +137,7 @@ def measure_sample(plan: Plan, inputs: dict) -> dict:
         chosen = dict(stack_count=jnp.sum(sol.stack_recorded[0]), stack_times=sol.stack_times[0])
     return dict(
         **chosen,
+        **chosen_attraction,
         status=sol.status,
         success=success,
         t_end=sol.t_end,
@@ -257,6 +265,9 @@ def measure_chunk(plan: Plan, c: int, fn) -> ChunkResult:
     for name in FLOAT_COLUMNS + INITIAL_COLUMNS:
         cols[name] = np.asarray(out[name], np.float64)[v]
     cols["num_steps"] = np.asarray(out["num_steps"], np.int64)[v]
+    if "attracted" in out:
+        cols["attracted"] = np.asarray(out["attracted"])[v].astype(bool)
+        cols["e_tail_max"] = np.asarray(out["e_tail_max"], np.float64)[v]
     if "stack_count" in out:
         cols["stack_count"] = np.asarray(out["stack_count"], np.int64)[v]
         for k, column in enumerate(np.asarray(out["stack_times"], np.float64)[v].T):

@@ -48,8 +48,12 @@ Schema (defaults in brackets)::
                  save times t1 k / (n_save - 1) must be multiples of it; adaptive methods: the first step)}
     output:     {n_save [101], n_trajectories [8], hist_bins [240], hist_range [[-14, 6]],
                  plots [true]}
-    success:    {e_final [0.01], theta_tilde_final [null]}   a sample succeeds when its status
-                is ok and its final errors are at most these (null: not required)
+    success:    {e_final [0.01], theta_tilde_final [null], attraction [null]}   a sample succeeds when
+                its status is ok and its final errors are at most these (null: not required);
+                attraction: {ball: > 0, settle_time [t1 / 2]} adds the region's criterion, per run
+                (columns attracted, e_tail_max: ok and |e(t)| <= ball for t >= settle_time)
+    actuator:   null | {torque_limit: number | [per joint]}   saturated torque, clip(tau, -l, l);
+                absent: unlimited (the loop bit for bit as before)
     perturbation: null | {noise_rms [0], noise_cutoff [30], disturbance_max [0],
                 disturbance_cutoff [5], coulomb [0], coulomb_eps [0.05], drift [0],
                 drift_omega [0.1], num_tones [16]}   robustness inputs (``clx.PerturbationLevels``,
@@ -80,7 +84,7 @@ from ._plant_params import nominal_value, split_system_params
 from ._registry import DEFAULT_TRAJECTORY, make_system
 from ..stacks._stack import Refresh, Stack
 from ._sampled import Sampled, plain_data
-from ._sections import (ControllerConfig, LinspaceTimes, OutputConfig, PerturbationConfig, SampleSizeRequest,
+from ._sections import (ActuatorConfig, ControllerConfig, LinspaceTimes, OutputConfig, PerturbationConfig, SampleSizeRequest,
                        SamplingConfig, SolverConfig, StackConfig, Strict, SuccessConfig, SystemConfig, TrajectoryConfig,
                        not_a_bool, perturbation_entries, request_problem, resolve_n_samples)
 from ._shells import shell_entries
@@ -122,6 +126,7 @@ class ExperimentConfig(Strict):
     # a resume imports only files inside it unless told otherwise).
     _config_dir: str | None = PrivateAttr(default=None)
     perturbation: PerturbationConfig | None = None
+    actuator: ActuatorConfig | None = None
 
     @model_validator(mode="before")
     @classmethod
@@ -131,6 +136,12 @@ class ExperimentConfig(Strict):
             if request_problem(data["n_samples"]) is None:
                 data = {**data, "n_samples_request": dict(data["n_samples"])}
         return data
+
+    @property
+    def settle_time(self) -> float | None:
+        """``success.attraction.settle_time`` resolved (``t1 / 2`` when not given); None without it."""
+        a = self.success.attraction
+        return None if a is None else (a.settle_time if a.settle_time is not None else 0.5 * self.t1)
 
     @model_validator(mode="after")
     def _request_matches(self):
@@ -242,6 +253,10 @@ class ExperimentConfig(Strict):
             d["sampling"].pop("shell")  # no shells: the config and fingerprint from before the option
         elif d["sampling"]["shell"].get("theta_tilde0", 0) is None:
             d["sampling"]["shell"].pop("theta_tilde0")
+        if d.get("actuator", 0) is None:
+            d.pop("actuator")  # unlimited actuators: the config and fingerprint from before the option
+        if d["success"].get("attraction", 0) is None:
+            d["success"].pop("attraction")
         if d.get("perturbation", 0) is None:
             d.pop("perturbation")  # no section: the exact loop, and the fingerprint of a config without it
         if import_user_code or not user_sections.is_user_controller(self):

@@ -205,9 +205,35 @@ class OutputConfig(Strict):
     plots: bool = True
 
 
+class AttractionConfig(Strict):
+    """``success.attraction``: the region's criterion (``clx.simulation._attraction``): status ok and
+    ``|e(t)| <= ball`` at every saved ``t >= settle_time`` (default ``t1 / 2``)."""
+
+    ball: float = Field(gt=0, description="radius of the tracking ball (rad)")
+    settle_time: float | None = Field(None, gt=0, description="from when the run must stay in the ball [t1 / 2]")
+
+
 class SuccessConfig(Strict):
     e_final: float | None = Field(1e-2, gt=0)
     theta_tilde_final: float | None = Field(None, gt=0)
+    attraction: AttractionConfig | None = None
+
+
+def _parse_limit(raw):
+    """A torque limit: a number or one per joint, each finite and > 0."""
+    value = as_array(raw, "torque_limit")
+    if value.ndim > 1:
+        raise ValueError(f"torque_limit is a number or one per joint, got {raw!r}")
+    if not np.all(value > 0):
+        raise ValueError(f"torque_limit must be > 0, got {value.tolist()}")
+    return value.tolist()
+
+
+class ActuatorConfig(Strict):
+    """``actuator``: the actuators' limits (``clx.simulation._saturation``); absent: unlimited."""
+
+    torque_limit: Annotated[Any, BeforeValidator(_parse_limit)] = Field(
+        description="|tau_j| <= torque_limit_j (N m): a number or one per joint")
 
 
 class SampleSizeRequest(Strict):

@@ -9,6 +9,7 @@ from ..controllers._controller import AbstractController, Desired, Filters, Meas
 from ..systems._system import AbstractSystem
 from ..trajectories._trajectory import AbstractTrajectory
 from .._types import JointVector, Regressor
+from ._saturation import saturate
 
 
 class ClosedLoopState(eqx.Module):
@@ -49,12 +50,16 @@ def initial_controller_state(system, controller, trajectory, q0, dq0, theta_hat0
     return controller.init(measure(controller, q0, dq0, 0.0, perturbation), des0, theta_hat0)
 
 
-def closed_loop(t, s: ClosedLoopState, args, perturbation=None) -> tuple[ClosedLoopState, JointVector, Desired]:
-    """Time derivative of the closed-loop state, with the torque and desired signals at ``t``."""
+def closed_loop(t, s: ClosedLoopState, args, perturbation=None, torque_limit=None
+                ) -> tuple[ClosedLoopState, JointVector, Desired]:
+    """Time derivative of the closed-loop state, with the torque and desired signals at ``t``
+    (``torque_limit``: the actuators' limits, ``clx.simulation._saturation``; the torque returned,
+    filtered and applied is the limited one)."""
     system, controller, trajectory, cl = args
     des = desired(system, trajectory, t, controller.needs_regressor_rate)
     meas = measure(controller, s.q, s.dq, t, perturbation)
     tau, d_ctrl = controller.control(t, s.ctrl, meas, des, Filters(s.tau_f, s.Y_df), cl)
+    tau = saturate(tau, torque_limit)
     if perturbation is None:
         ddq = system.forward_dynamics(s.q, s.dq, tau)
     else:  # disturbance, Coulomb friction, parameter drift
@@ -65,4 +70,4 @@ def closed_loop(t, s: ClosedLoopState, args, perturbation=None) -> tuple[ClosedL
 
 
 def closed_loop_vector_field(t, s, args):
-    return closed_loop(t, s, args[:4], *args[4:])[0]  # args[4]: the optional perturbation
+    return closed_loop(t, s, args[:4], *args[4:])[0]  # args[4:]: the optional perturbation, torque limit

@@ -93,6 +93,7 @@ def simulate(
     save_state: bool = False,
     perturbation=None,
     lockstep: bool = False,
+    torque_limit=None,
 ) -> Solution:
     """Simulate one closed-loop run from ``t = 0`` to ``t1``.
 
@@ -113,6 +114,8 @@ def simulate(
     ``t1``, tolerances and sizes are static (Python numbers); arrays may be traced, so
     ``jit``, ``vmap`` and ``grad`` compose with this function.
     ``perturbation``: robustness inputs (``clx.Perturbation``); ``None`` skips them entirely.
+    ``torque_limit``: actuator saturation, a number or one per joint (``> 0``): the plant, the
+    torque filter and the saved ``tau`` get ``clip(tau, -limit, limit)``; ``None`` (default): no limit.
     ``lockstep``: under ``jax.vmap``, every run of the batch takes the batch's steps (one
     diffeqsolve per segment for the whole batch, the step set by the largest error ratio of the
     runs that are still ok): the time, the desired trajectory and the step-size control are
@@ -153,6 +156,12 @@ def simulate(
     for name, value in (("rtol", rtol), ("atol", atol), ("divergence_bound", divergence_bound)):
         if not float(value) > 0:
             raise ValueError(f"{name} must be positive, got {value}")
+    if torque_limit is not None:
+        torque_limit = jnp.asarray(torque_limit, dtype)
+        if torque_limit.shape not in ((), (n,)):
+            raise ValueError(f"torque_limit must be a number or one per joint ({n}), got shape {torque_limit.shape}")
+        if is_concrete(torque_limit) and not bool(jnp.all(torque_limit > 0)):
+            raise ValueError(f"torque_limit must be > 0, got {np.asarray(torque_limit).tolist()}")
     sched = schedule(stack, t1)
     if fixed_step(solver):
         check_step_grid(dt0, sched.boundaries(stack, t1), ts)
@@ -185,6 +194,7 @@ def simulate(
             bool(save_state),
             perturbation,
             bool(lockstep),
+            torque_limit,
         )
 
 
@@ -239,6 +249,7 @@ def _depending_on(inputs, tree):
 def _simulate(
     system, controller, trajectory, stack, stack_Y, q0, dq0, theta_hat0, ts, sched: Schedule, segment_table, t1,
     solver, rtol, atol, max_steps, divergence_bound, dt0, save_state, perturbation=None, lockstep=False,
+    torque_limit=None,
 ):
     n, p = system.n, system.p
     dtype = q0.dtype
@@ -259,7 +270,7 @@ def _simulate(
     )
 
     def outputs(t, s, args):
-        _, tau, des = closed_loop(t, s, args[:4], perturbation)
+        _, tau, des = closed_loop(t, s, args[:4], perturbation, torque_limit)
         out = dict(
             q=s.q,
             dq=s.dq,
@@ -290,7 +301,9 @@ def _simulate(
     xs, save_segment = segment_table
 
     def loop_args(memory):
-        return (system, controller, trajectory, CLTerm.from_memory(memory), perturbation)
+        if torque_limit is None:  # the unlimited loop's arguments, unchanged
+            return (system, controller, trajectory, CLTerm.from_memory(memory), perturbation)
+        return (system, controller, trajectory, CLTerm.from_memory(memory), perturbation, torque_limit)
 
     static_args = eqx.partition(loop_args(memory0), eqx.is_array)[1]
 
@@ -327,7 +340,8 @@ def _simulate(
         status = jnp.where(alive, _status_of(sol.result, sol.crossed), status)
         out = outputs(t_end, state, args)
         # A stack instant: the segment ends exactly at t_i; the law forms the candidate, the policy decides.
-        event = record_event(system, controller, trajectory, tb, state, out["tau"], memory, args, perturbation)
+        event = record_event(system, controller, trajectory, tb, state, out["tau"], memory, args, perturbation,
+                             torque_limit)
         entry = controller.record(state.ctrl, event)
         if entry.Y is None and (own_filter or constant_steps):
             entry = StackEntry(Y=state.Y_df, U=entry.U, rho=entry.rho)
@@ -377,14 +391,15 @@ def _simulate(
     )
 
 
-def record_event(system, controller, trajectory, t, state: ClosedLoopState, tau, memory, args, perturbation) -> RecordEvent:
+def record_event(system, controller, trajectory, t, state: ClosedLoopState, tau, memory, args, perturbation,
+                 torque_limit=None) -> RecordEvent:
     """What the law sees at stack instant ``t`` (``clx.controllers.RecordEvent``); the measured
     acceleration only for a law that declares ``uses_acceleration``."""
     des = desired(system, trajectory, t, controller.needs_regressor_rate)
     meas = measure(controller, state.q, state.dq, t, perturbation)
     ddq = Y_measured = None
     if controller.uses_acceleration:
-        ddq = closed_loop(t, state, args[:4], perturbation)[0].dq
+        ddq = closed_loop(t, state, args[:4], perturbation, torque_limit)[0].dq
         Y_measured = system.regressor(state.q, state.dq, ddq)
     return RecordEvent(t=jnp.asarray(t, state.q.dtype), meas=meas, des=des, tau=tau,
                        filters=Filters(state.tau_f, state.Y_df), ddq=ddq, Y_measured=Y_measured, memory=memory)
