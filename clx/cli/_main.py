@@ -275,3 +275,24 @@ def demo(t1):
 main.add_command(report_command, name="report")
 main.add_command(bench_command, name="bench")
 
+
+
+@main.command()
+@click.argument("config", type=click.Path(dir_okay=False))
+@click.option("--out", type=click.Path(file_okay=False), required=True, help="the search folder to write")
+@click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE", help=_SET_HELP)
+def search(config, out, overrides):
+    """The radius search of CONFIG (its search section): per gain, R* by doubling and bisection, every
+    probe recorded in OUT, with the theorem's predicted radius; writes OUT/search.md and radius.png."""
+    from ..experiments._radius_search import radius_search
+    from ..report._radius import RADIUS_PLOT, radius_section
+
+    _split_host_devices()
+    _prepare_jax()
+    try:
+        folder = radius_search(config, out, overrides=overrides)
+    except (ConfigError, ValueError) as err:
+        _fail(err)
+    text = radius_section([folder], folder / RADIUS_PLOT)
+    (folder / "search.md").write_text(text)
+    click.echo(text)

@@ -4,6 +4,7 @@
     folder = ex.run("configs/thm1_fsfb.yaml", "runs/thm1", overrides=["n_samples=64"])
     results = ex.load(folder)              # .table, .timeseries, .manifest, .config, .facts
     ex.report([folder], "report.md")
+    ex.radius_search("configs/region_fsfb.yaml", "runs/region-fsfb")   # R*(gain): docs/region.md
 
     # your own law, defined in a notebook cell (checked like a file's; runs in this process):
     folder = ex.run(config_dict, "runs/mine", controller=MyLaw)
@@ -27,6 +28,7 @@ from ._runner import (
     run_chunk as run_chunk,
     run_experiment as run_experiment,
 )
+from ._radius_search import radius_search as radius_search
 from ._sampling import Plan as Plan, make_plan as make_plan
 from ._schema import ExperimentConfig as ExperimentConfig
 from ..results._store import pending_chunks as pending_chunks, read_summary as read_summary

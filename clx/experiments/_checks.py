@@ -195,6 +195,7 @@ def check_semantics(config: ExperimentConfig) -> list[tuple[str, str]]:
         problems.append(("actuator.torque_limit", f"has {np.size(config.actuator.torque_limit)} entries; expected a "
                                                   f"number or {n} (one per joint)"))
 
+    problems += search_problems(config)
     a = config.success.attraction
     if a is not None and a.settle_time is not None and not a.settle_time < config.t1:
         problems.append(("success.attraction.settle_time", f"{a.settle_time:g} must be < t1 = {config.t1:g} (the run "
@@ -209,6 +210,29 @@ def check_semantics(config: ExperimentConfig) -> list[tuple[str, str]]:
     lo, hi = config.output.hist_range
     if not lo < hi:
         problems.append(("output.hist_range", f"impossible range [{lo}, {hi}]: need low < high (log10 units)"))
+    return problems
+
+
+def search_problems(config: ExperimentConfig) -> list[tuple[str, str]]:
+    """What a ``search`` section needs: shells, a criterion the runs measure, enough runs per probe."""
+    sc = config.search
+    if sc is None:
+        return []
+    from ..stats._radius_search import check_search
+
+    problems = []
+    if config.sampling.shell is None:
+        problems.append(("sampling.shell", "required by search: the probes set |e(0)| on shells (give e0: any radius)"))
+    elif config.sampling.shell.e0.is_grid:
+        problems.append(("sampling.shell.e0", "must not be a grid with search: the search chooses the radii"))
+    if sc.criterion == "attracted" and config.success.attraction is None:
+        problems.append(("success.attraction", "required by search.criterion attracted: give {ball: ...}"))
+    try:
+        check_search(start=sc.start, r_max=sc.r_max, n=config.n_samples, bisections=sc.bisections,
+                     threshold=sc.threshold, confidence=sc.confidence)
+    except ValueError as err:
+        path = "n_samples" if "runs per probe" in str(err) else "search"
+        problems.append((path, str(err)))
     return problems
 
 

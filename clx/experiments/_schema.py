@@ -52,6 +52,9 @@ Schema (defaults in brackets)::
                 its status is ok and its final errors are at most these (null: not required);
                 attraction: {ball: > 0, settle_time [t1 / 2]} adds the region's criterion, per run
                 (columns attracted, e_tail_max: ok and |e(t)| <= ball for t >= settle_time)
+    search:     null | {start [0.25], r_max [16], bisections [4], threshold [0.95], confidence [0.95],
+                criterion [attracted] (attracted | success)}   the radius search of ``clx search``
+                (needs sampling.shell; n_samples runs per probe, at least clx.stats.smallest_clearing_batch)
     actuator:   null | {torque_limit: number | [per joint]}   saturated torque, clip(tau, -l, l);
                 absent: unlimited (the loop bit for bit as before)
     perturbation: null | {noise_rms [0], noise_cutoff [30], disturbance_max [0],
@@ -85,7 +88,7 @@ from ._registry import DEFAULT_TRAJECTORY, make_system
 from ..stacks._stack import Refresh, Stack
 from ._sampled import Sampled, plain_data
 from ._sections import (ActuatorConfig, ControllerConfig, LinspaceTimes, OutputConfig, PerturbationConfig, SampleSizeRequest,
-                       SamplingConfig, SolverConfig, StackConfig, Strict, SuccessConfig, SystemConfig, TrajectoryConfig,
+                       SamplingConfig, SearchConfig, SolverConfig, StackConfig, Strict, SuccessConfig, SystemConfig, TrajectoryConfig,
                        not_a_bool, perturbation_entries, request_problem, resolve_n_samples)
 from ._shells import shell_entries
 from . import _user_sections as user_sections
@@ -127,6 +130,7 @@ class ExperimentConfig(Strict):
     _config_dir: str | None = PrivateAttr(default=None)
     perturbation: PerturbationConfig | None = None
     actuator: ActuatorConfig | None = None
+    search: SearchConfig | None = None
 
     @model_validator(mode="before")
     @classmethod
@@ -255,6 +259,8 @@ class ExperimentConfig(Strict):
             d["sampling"]["shell"].pop("theta_tilde0")
         if d.get("actuator", 0) is None:
             d.pop("actuator")  # unlimited actuators: the config and fingerprint from before the option
+        if d.get("search", 0) is None:
+            d.pop("search")
         if d["success"].get("attraction", 0) is None:
             d["success"].pop("attraction")
         if d.get("perturbation", 0) is None:

@@ -219,6 +219,21 @@ class SuccessConfig(Strict):
     attraction: AttractionConfig | None = None
 
 
+class SearchConfig(Strict):
+    """``search``: the radius search per grid point (``clx.experiments.radius_search``, ``clx search``):
+    doubling from ``start`` up to ``r_max``, then ``bisections`` bisections; each probe runs
+    ``n_samples`` shell samples at one ``|e(0)|`` and passes when the Clopper-Pearson lower bound
+    of the ``criterion``'s success fraction (at ``confidence``) clears ``threshold``."""
+
+    start: float = Field(0.25, gt=0, description="the first probe's |e(0)| (rad)")
+    r_max: float = Field(16.0, gt=0, description="the largest |e(0)| probed (rad); a pass there is censored")
+    bisections: int = Field(4, ge=0, le=30)
+    threshold: float = Field(0.95, gt=0, le=1)
+    confidence: float = Field(0.95, gt=0, lt=1)
+    criterion: Literal["attracted", "success"] = Field(
+        "attracted", description="attracted: success.attraction's ball; success: the config's final thresholds")
+
+
 def _parse_limit(raw):
     """A torque limit: a number or one per joint, each finite and > 0."""
     value = as_array(raw, "torque_limit")

@@ -2,3 +2,4 @@
 what the runs recorded and never simulates."""
 
 from ._report import report as report
+from ._radius import radius_section as radius_section, radius_verdict as radius_verdict

@@ -200,6 +200,8 @@ def roa_panels(table, success_column: str = "success", x: str = ROA_AXES[0], y: 
     if not {x, y, success_column} <= set(table.columns):
         return []
     groups = list(table.groupby("grid_point")) if "grid_point" in table.columns else [("all runs", table)]
+    if any(VR.constant_axis(t[axis]) for _, t in groups for axis in (x, y)):
+        return []  # no map over an axis that does not vary
     return [(f"grid point {g}" if "grid_point" in table.columns else g,
              VR.roa_cells(t[x].to_numpy(float), t[y].to_numpy(float), t[success_column].to_numpy(bool)))
             for g, t in groups[:ROA_MAX_PANELS]]

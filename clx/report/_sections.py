@@ -251,7 +251,9 @@ def semiglobal(rep: Writer):
                                     [f"<= {r:g}" for r in piv.index], gcol,
                                     rep.figdir / f"semiglobal_{law}_{f.path.name}.png", f"{f.label}")
             rep.fig(name, f"success map {law}")
-            rep.fig(_roa_figure(rep, f, gcol, law), f"region of attraction {law}")
+            runs_f = semiglobal_runs(f)
+            if not any(VR.constant_axis(r[a]) for _, r in runs_f.groupby("gain") for a in ("e0", "theta_tilde0")):
+                rep.fig(_roa_figure(rep, f, gcol, law), f"region of attraction {law}")
         table = pd.concat([t for _, _, t in tables], ignore_index=True)
         runs = pd.concat([semiglobal_runs(f) for f in fs], ignore_index=True)
         v = VR.semiglobal_verdict(table, claim=f"semiglobal-{law}", runs=runs, edges=radius_edges(runs["e0"]))

@@ -66,9 +66,22 @@ def radius_certificates(runs: pd.DataFrame, edges) -> dict:
             for g, r in runs.groupby("gain")}
 
 
+def constant_axis(values) -> bool:
+    """Whether a map axis does not vary: its finite values span at most ``1e-9`` of their size
+    (e.g. ``|theta_tilde(0)|`` with ``theta_hat0 = 0`` and a fixed plant)."""
+    v = np.asarray(values, float)
+    v = v[np.isfinite(v)]
+    return v.size == 0 or float(np.ptp(v)) <= 1e-9 * max(1.0, float(np.max(np.abs(v))))
+
+
 def roa_cells(x, y, success, bins=6) -> pd.DataFrame:
     """Region-of-attraction cells of two per-run inputs (``clx.stats.roa_grid``): a cell is
-    certified when its success fraction clears ``HOLD_FRACTION`` at ``CONFIDENCE``."""
+    certified when its success fraction clears ``HOLD_FRACTION`` at ``CONFIDENCE``. A constant
+    axis is refused (``ValueError``): a 2-D map over it is a line drawn as an area."""
+    for name, values in (("x", x), ("y", y)):
+        if constant_axis(values):
+            raise ValueError(f"the map's {name} axis is constant: a 2-D map needs two axes that vary "
+                             "(sample theta_hat0 on shells, sampling.shell.theta_tilde0, to vary |theta_tilde(0)|)")
     return roa_grid(x, y, success, bins, bins, threshold=HOLD_FRACTION, confidence=CONFIDENCE)
 
 

@@ -16,3 +16,9 @@ from ._confidence import (
     zero_failure_bound as zero_failure_bound,
     zero_failure_sample_size as zero_failure_sample_size,
 )
+from ._radius_search import (
+    ProbeRecord as ProbeRecord,
+    RadiusResult as RadiusResult,
+    probe_passes as probe_passes,
+    search_radius as search_radius,
+)

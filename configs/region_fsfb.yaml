@@ -1,0 +1,27 @@
+# Issue 27: the semi-global region of the thm1 law measured to its edge. Per gain kn1 (with kn2 at
+# twice its (kn02) bound, so every grid point is inside Theorem 1's gain conditions), the radius
+# search finds the largest |e(0)| shell from which 72 of 72 runs (clx.stats.smallest_clearing_batch:
+# the fewest that can clear 0.95 at 95 %) are attracted: |e(t)| <= 0.05 rad for t >= t1 / 2.
+# Initial errors on shells |e(0)| = R (directions uniform), |theta_tilde(0)| = 2 (theta_hat0 on a shell
+# about each run's plant, instead of theta_hat0 = 0, which pins it at |theta|).
+name: region-fsfb
+description: R*(kn1) of the thm1 law, shells in |e(0)|, attraction to a 0.05 rad ball
+seed: 5
+n_samples: 72
+t1: 16.0
+system: {name: two_link_planar}
+trajectory: {name: sinusoid_ramp}
+controller:
+  name: fsfb
+  gains: {alpha: 2.0, kp: 20.0, kr: 20.0, gamma: 5.0, k_theta: 1.0, beta: 5.0, kn2: 0.5,
+          kn1: {grid: [0.02, 0.2, 2.0]}}
+stack:
+  times: {linspace: [0.5, 5.0, 20]}
+sampling:
+  theta: {relative_uniform: 0.2}
+  shell: {e0: 1.0, theta_tilde0: 2.0}
+success:
+  attraction: {ball: 0.05}
+search: {start: 1.0, r_max: 16.0, bisections: 3, threshold: 0.95, confidence: 0.95, criterion: attracted}
+solver: {rtol: 1.0e-6, atol: 1.0e-8, max_steps: 200000}
+output: {n_save: 81, n_trajectories: 0}

@@ -1,0 +1,55 @@
+"""The verdict on R*(gain) can go both ways (issue 27), and the 2-D map refuses a constant axis."""
+
+import numpy as np
+import pytest
+
+from clx.report._radius import radius_section, radius_verdict
+from clx.report._verdicts import FAILS, HOLDS, INCONCLUSIVE
+
+
+def _points(brackets, censored_last=False):
+    pts = [dict(gain=g, lo=lo, hi=hi, censored=False) for g, (lo, hi) in zip((1.0, 10.0, 100.0, 1000.0), brackets)]
+    if censored_last:
+        pts[-1].update(hi=None, censored=True)
+    return pts
+
+
+def test_a_growing_series_holds_and_a_saturating_one_fails():
+    growing = _points([(0.5, 0.6), (1.0, 1.2), (2.1, 2.3), (4.4, 4.6)])
+    assert radius_verdict(growing).verdict == HOLDS
+    saturating = _points([(0.5, 0.6), (1.0, 1.2), (1.9, 2.1), (2.0, 2.2)])  # the top two overlap
+    assert radius_verdict(saturating).verdict == FAILS
+    falling = _points([(0.5, 0.6), (1.0, 1.2), (2.1, 2.3), (1.0, 1.1)])
+    assert radius_verdict(falling).verdict == FAILS
+    # growth that a censored top bracket continues is growth; every bracket censored is no edge seen
+    assert radius_verdict(_points([(0.5, 0.6), (1.0, 1.2), (2.1, 2.3), (16.0, None)], censored_last=True)).verdict == HOLDS
+    allc = [dict(gain=g, lo=16.0, hi=None, censored=True) for g in (1.0, 10.0)]
+    assert radius_verdict(allc).verdict == INCONCLUSIVE
+    # growing at the top only: neither
+    assert radius_verdict(_points([(1.0, 1.2), (1.0, 1.2), (2.1, 2.3), (4.4, 4.6)])).verdict == INCONCLUSIVE
+    assert radius_verdict(_points([(1.0, 1.2)])).verdict == INCONCLUSIVE
+
+
+def test_the_section_reads_a_search_folder(tmp_path):
+    import json
+
+    pts = _points([(0.5, 0.6), (1.0, 1.2)])
+    for p in pts:
+        p.update(probes=[dict(radius=p["lo"], k=72, n=72), dict(radius=p["hi"], k=60, n=72)], predicted_radius=0.0,
+                 predicted_unbounded=False)
+    doc = dict(name="x", theorem="thm2", gain_name="k", criterion="attracted", ball=0.05, settle_time=5.0, t1=10.0,
+               runs_per_probe=72, torque_limit=None, wall_s=1.0, compile_s=0.5, threshold=0.95, r_max=16.0, points=pts)
+    (tmp_path / "search.json").write_text(json.dumps(doc))
+    text = radius_section([tmp_path], tmp_path / "radius.png")
+    assert "Verdict: holds" in text and "0.6: 60/72" in text and (tmp_path / "radius.png").stat().st_size > 0
+
+
+def test_the_map_refuses_a_constant_axis():
+    from clx.report._verdicts_region import roa_cells
+
+    rng = np.random.default_rng(0)
+    x = rng.uniform(0, 2, 200)
+    with pytest.raises(ValueError, match="constant"):
+        roa_cells(x, np.full(200, 6.1), np.ones(200, bool))
+    cells = roa_cells(x, rng.uniform(0, 3, 200), np.ones(200, bool))
+    assert cells["n"].sum() == 200
