@@ -44,6 +44,11 @@ def test_an_impossible_limit_is_refused():
     assert_refused({**base, "actuator": {"torque_limit": [1.0, 2.0, 3.0]}}, "actuator.torque_limit", ["one per joint"])
     assert_refused({**base, "success": {"attraction": {"ball": 0.1, "settle_time": 7.0}}}, "success.attraction.settle_time",
                    ["< t1"])
+    system, traj = clx.systems.TwoLinkPlanar(), clx.trajectories.SinusoidRamp()
+    for bad in (0.0, [1.0, 2.0, 3.0]):
+        with pytest.raises(ValueError, match="torque_limit"):
+            clx.simulate(system, clx.controllers.FSFB(), traj, clx.Stack(times=jnp.linspace(0.5, 5.0, 4)),
+                         q0=jnp.zeros(2), theta_hat0=jnp.zeros(5), t1=1.0, torque_limit=bad)
 
 
 @pytest.mark.slow

@@ -73,3 +73,22 @@ def test_a_saturated_scalar_loop_has_its_analytic_region():
     res = search_radius(lambda r, _: int(np.sum(batch(r * signs))), start=0.3, r_max=8.0, n=N, bisections=4)
     assert res.lo < umax / a <= res.hi
     assert res.hi - res.lo <= 0.6 / 2**3  # the bracket shrank as bisection says
+
+
+SEARCH = dict(name="s", n_samples=72, t1=6.0, system={"name": "two_link_planar"},
+              controller={"name": "fsfb", "gains": {"kn1": {"grid": [0.1, 1.0]}}},
+              sampling={"shell": {"e0": 1.0}}, success={"attraction": {"ball": 0.05}}, search={"r_max": 8.0})
+
+
+@pytest.mark.parametrize("change, path, fragment", [
+    (dict(n_samples=50), "n_samples", "at least 72"),
+    (dict(sampling={}), "sampling.shell", "required by search"),
+    (dict(sampling={"shell": {"e0": {"grid": [1.0, 2.0]}}}), "sampling.shell.e0", "must not be a grid"),
+    (dict(success={}), "success.attraction", "required by search.criterion attracted"),
+    (dict(search={"start": 4.0, "r_max": 2.0}), "search", "start <= r_max"),
+    (dict(search={"criterion": "floor"}), "search.criterion", "attracted"),
+])
+def test_a_search_that_cannot_work_is_refused_before_any_run(change, path, fragment):
+    from helpers import assert_refused
+
+    assert_refused({**SEARCH, **change}, path, [fragment])

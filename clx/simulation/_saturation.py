@@ -8,7 +8,9 @@ what makes a region of attraction finite.
 """
 
 import jax.numpy as jnp
+import numpy as np
 
+from .._misc import is_concrete
 from .._types import Array, Float, JointVector
 
 
@@ -18,3 +20,16 @@ def saturate(tau: JointVector, limit: Float[Array, "*n"] | None) -> JointVector:
         return tau
     limit = jnp.asarray(limit, tau.dtype)
     return jnp.clip(tau, -limit, limit)
+
+
+def checked_torque_limit(limit, n: int, dtype):
+    """``limit`` as an array of ``dtype`` (None stays None); ``ValueError`` unless it is a number or
+    one per joint and (when concrete) every entry is ``> 0``."""
+    if limit is None:
+        return None
+    limit = jnp.asarray(limit, dtype)
+    if limit.shape not in ((), (n,)):
+        raise ValueError(f"torque_limit must be a number or one per joint ({n}), got shape {limit.shape}")
+    if is_concrete(limit) and not bool(jnp.all(limit > 0)):
+        raise ValueError(f"torque_limit must be > 0, got {np.asarray(limit).tolist()}")
+    return limit

@@ -15,6 +15,7 @@ from ._closed_loop import ClosedLoopState, closed_loop, closed_loop_vector_field
 from ..controllers._controller import AbstractController, Filters, RecordEvent
 from ..solvers._lockstep import SegmentResult, lockstep_segment
 from .._misc import errors_as_nan, is_concrete
+from ._saturation import checked_torque_limit
 from ._solver_choice import resolve_solver
 from ..solvers._stepsize import GuardedConstantStep, GuardedController, diverged, fixed_step, rms_norm
 from ..stacks._policy import StackEntry
@@ -156,12 +157,7 @@ def simulate(
     for name, value in (("rtol", rtol), ("atol", atol), ("divergence_bound", divergence_bound)):
         if not float(value) > 0:
             raise ValueError(f"{name} must be positive, got {value}")
-    if torque_limit is not None:
-        torque_limit = jnp.asarray(torque_limit, dtype)
-        if torque_limit.shape not in ((), (n,)):
-            raise ValueError(f"torque_limit must be a number or one per joint ({n}), got shape {torque_limit.shape}")
-        if is_concrete(torque_limit) and not bool(jnp.all(torque_limit > 0)):
-            raise ValueError(f"torque_limit must be > 0, got {np.asarray(torque_limit).tolist()}")
+    torque_limit = checked_torque_limit(torque_limit, n, dtype)
     sched = schedule(stack, t1)
     if fixed_step(solver):
         check_step_grid(dt0, sched.boundaries(stack, t1), ts)
