@@ -95,7 +95,11 @@ def radius_figure(docs: list[dict], path: pathlib.Path) -> str:
         ax.plot(g, np.where(unb, np.nan, pred), "s", mfc="none", color="tab:red", label="theorem's radius")
         if unb.any():
             ax.plot(g[unb], np.full(unb.sum(), doc["r_max"] * 1.3), "s", color="tab:red", label="theorem: unbounded")
+        ax.axhline(doc["r_max"], ls=":", color="0.5", lw=0.8, label="r_max (largest probe)")
         ax.set_xscale("log")
+        ax.set_xticks(g, [f"{v:g}" for v in g])
+        ax.minorticks_off()
+        ax.set_ylim(bottom=0)
         ax.set_xlabel(f"gain {doc['gain_name']}")
         ax.set_ylabel("|e(0)| radius (rad)")
         ax.set_title(f"{doc['name']} ({doc['theorem']})", fontsize=8)
