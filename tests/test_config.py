@@ -48,7 +48,7 @@ BAD = [
     (["sampling.theta={choice: []}"], "sampling.theta", ["non-empty list"]),
     (["sampling.dq0=0.2"], "sampling.dq0", ["Assumption 1", "violate_assumption1: true"]),
     (["sampling.violate_assumption1=true"], "sampling.violate_assumption1", ["dq0 is zero"]),
-    (["sampling.qo=0.1"], "sampling.qo", ["unknown key", "allowed: dq0, q0, q0_relative_to_desired, theta, theta_hat0, violate_assumption1"]),
+    (["sampling.qo=0.1"], "sampling.qo", ["unknown key", "allowed: dq0, q0, q0_relative_to_desired, shell, theta, theta_hat0, violate_assumption1"]),
     (["solver.rtoll=1e-6"], "solver.rtoll", ["unknown key", "allowed: atol, divergence_bound, dt0, lockstep, max_steps, method, rtol"]),
     (["solver.method=euler"], "solver.dt0", ["required", "'euler'", "fixed-step"]),
     (["solver.method=euler", "solver.dt0=0.03"], "solver.dt0", ["multiple of dt0", "0.25 is not", "output.n_save"]),
