@@ -53,3 +53,13 @@ def test_the_map_refuses_a_constant_axis():
         roa_cells(x, np.full(200, 6.1), np.ones(200, bool))
     cells = roa_cells(x, rng.uniform(0, 3, 200), np.ones(200, bool))
     assert cells["n"].sum() == 200
+
+
+def test_runs_not_attracted_are_told_apart():
+    import pandas as pd
+
+    from clx.report._radius import failure_kinds
+
+    runs = pd.DataFrame(dict(attracted=[True, False, False, False, False], status=["ok", "diverged", "ok", "ok", "max_steps"],
+                             e_final=[1e-3, np.nan, 0.01, 0.4, np.nan], ball=0.05))
+    assert failure_kinds(runs) == dict(failed=2, late=1, stalled=1)

@@ -72,9 +72,20 @@ def radius_verdict(points: list[dict], claim: str = "semiglobal_radius") -> Verd
     return Verdict(claim, INCONCLUSIVE, f"{why} ({series})", RADIUS_CRITERION, nums)
 
 
+def failure_kinds(runs) -> dict[str, int]:
+    """The runs that were not attracted, by kind: ``failed`` (status not ok: diverged, out of steps),
+    ``late`` (ok and ``|e(t1)| <= ball``: converging, but not inside the ball from ``settle_time`` on)
+    and ``stalled`` (ok, still outside the ball at ``t1``). ``late`` marks an edge set by the time
+    budget ``t1``, not a loss of attraction."""
+    bad = runs[~runs["attracted"].astype(bool)]
+    ok = bad["status"].astype(str) == "ok"
+    return dict(failed=int((~ok).sum()), late=int((ok & (bad["e_final"] <= bad["ball"])).sum()),
+                stalled=int((ok & ~(bad["e_final"] <= bad["ball"])).sum()))
+
+
 def read_search(folder) -> dict:
     """A radius-search folder's ``search.json``."""
-    return json.loads((pathlib.Path(folder) / SEARCH_FILE).read_text())
+    return {**json.loads((pathlib.Path(folder) / SEARCH_FILE).read_text()), "folder": str(folder)}
 
 
 def radius_figure(docs: list[dict], path: pathlib.Path) -> str:
@@ -128,6 +139,14 @@ def radius_section(folders, figure_path: pathlib.Path | None = None) -> str:
             pred = "unbounded" if p.get("predicted_unbounded") else f"{p['predicted_radius']:.3g}"
             hi = "inf (censored)" if p.get("hi") is None else f"{p['hi']:.3g}"
             lines.append(f"| {p['gain']} | {p['lo']:.3g} | {hi} | {probes} | {pred} |")
+        runs_file = pathlib.Path(doc["folder"]) / "runs.parquet"
+        if runs_file.exists() and doc.get("ball") is not None:
+            import pandas as pd
+
+            kinds = failure_kinds(pd.read_parquet(runs_file).assign(ball=doc["ball"]))
+            lines += ["", f"Runs not attracted, over all probes: {kinds['failed']} failed (diverged or out of steps), "
+                          f"{kinds['late']} late (ok and |e(t1)| <= ball: converging, outside the ball after "
+                          f"t = {doc.get('settle_time')} s), {kinds['stalled']} stalled (outside the ball at t1)."]
         lines += ["", v.line(), ""]
     if figure_path is not None and docs:
         lines += [f"![R* against gain]({radius_figure(docs, pathlib.Path(figure_path))})", ""]
