@@ -17,7 +17,7 @@ trajectory: {name: sinusoid_ramp}
 controller:
   name: fsfb
   gains: {alpha: 2.0, kp: 20.0, kr: 20.0, gamma: 5.0, k_theta: 1.0, beta: 5.0, kn2: 0.5,
-          kn1: {grid: [0.02, 0.2, 2.0]}}
+          kn1: {grid: [0.02, 2.0]}}
 stack:
   times: {linspace: [0.5, 5.0, 20]}
 sampling:
@@ -26,6 +26,6 @@ sampling:
 success:
   attraction: {ball: 0.05}
 actuator: {torque_limit: 20.0}
-search: {start: 1.0, r_max: 64.0, bisections: 3, threshold: 0.95, confidence: 0.95, criterion: attracted}
+search: {start: 2.0, r_max: 16.0, bisections: 2, threshold: 0.95, confidence: 0.95, criterion: attracted}
 solver: {method: rodas5, rtol: 1.0e-6, atol: 1.0e-8, max_steps: 20000}
 output: {n_save: 41, n_trajectories: 0}

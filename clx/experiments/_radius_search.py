@@ -77,6 +77,26 @@ def radius_search(config_or_path, out, *, overrides=(), progress: bool = True) -
         plan.grid_point_gains(0)).filter_gain())
     gain_name, gain_values = swept_gain(plan)
     points, probe_rows, run_tables = [], [], []
+    atomic_write_text(out / "config.yaml", cfg.to_yaml())
+
+    def write(complete: bool):
+        """The folder's files with the grid points searched so far (after each one: a run cut short
+        keeps them; ``complete`` in search.json says whether every grid point is in)."""
+        rows = [dict(row) for row in probe_rows[: sum(len(pt["probes"]) for pt in points)]]
+        for row, rec in zip(rows, [p for pt in points for p in pt["probes"]]):
+            row.update(ci_lo=rec["ci_lo"], ci_hi=rec["ci_hi"], passed=rec["passed"])
+        pd.DataFrame(rows).to_csv(out / "probes.csv", index=False)
+        pd.concat(run_tables[: len(rows)] or [pd.DataFrame()], ignore_index=True).to_parquet(out / "runs.parquet")
+        doc = dict(name=cfg.name, controller=cfg.controller.name, theorem=getattr(plan.controller_cls, "theorem", None),
+                   gain_name=gain_name, criterion=sc.criterion, threshold=sc.threshold, confidence=sc.confidence,
+                   runs_per_probe=n, start=sc.start, r_max=sc.r_max, bisections=sc.bisections,
+                   ball=None if cfg.success.attraction is None else cfg.success.attraction.ball,
+                   settle_time=cfg.settle_time, torque_limit=None if cfg.actuator is None else cfg.actuator.torque_limit,
+                   t1=cfg.t1, compile_s=compiled.compile_time_s, wall_s=time.perf_counter() - t0, complete=complete,
+                   stack=dict(lambda_min=consts.lambda_min, lambda_d=consts.lambda_d, size=consts.size), points=points)
+        atomic_write_text(out / SEARCH_FILE, json.dumps(doc, indent=1))
+        return doc
+
     for g in range(cfg.n_grid):
         idx = g * n + np.arange(n, dtype=np.int64)
         base = plan.sample_inputs(idx)
@@ -111,18 +131,6 @@ def radius_search(config_or_path, out, *, overrides=(), progress: bool = True) -
                            wall_s=time.perf_counter() - t_point))
         say(f"clx search: grid point {g} ({gain_name}={points[-1]['gain']}): R* in [{result.lo:.4g}, {result.hi:.4g}]"
             f"{' (censored at r_max)' if result.censored else ''}; predicted {pred:.4g}")
-    for row, rec in zip(probe_rows, [p for pt in points for p in pt["probes"]]):
-        row.update(ci_lo=rec["ci_lo"], ci_hi=rec["ci_hi"], passed=rec["passed"])
-    atomic_write_text(out / "config.yaml", cfg.to_yaml())
-    pd.DataFrame(probe_rows).to_csv(out / "probes.csv", index=False)
-    pd.concat(run_tables, ignore_index=True).to_parquet(out / "runs.parquet")
-    doc = dict(name=cfg.name, controller=cfg.controller.name, theorem=getattr(plan.controller_cls, "theorem", None),
-               gain_name=gain_name, criterion=sc.criterion, threshold=sc.threshold, confidence=sc.confidence,
-               runs_per_probe=n, start=sc.start, r_max=sc.r_max, bisections=sc.bisections,
-               ball=None if cfg.success.attraction is None else cfg.success.attraction.ball,
-               settle_time=cfg.settle_time, torque_limit=None if cfg.actuator is None else cfg.actuator.torque_limit,
-               t1=cfg.t1, compile_s=compiled.compile_time_s, wall_s=time.perf_counter() - t0,
-               stack=dict(lambda_min=consts.lambda_min, lambda_d=consts.lambda_d, size=consts.size), points=points)
-    atomic_write_text(out / SEARCH_FILE, json.dumps(doc, indent=1))
+        doc = write(complete=g == cfg.n_grid - 1)
     say(f"clx search: wrote {out} in {doc['wall_s']:.1f} s")
     return out
