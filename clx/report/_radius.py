@@ -136,7 +136,9 @@ def radius_section(folders, figure_path: pathlib.Path | None = None) -> str:
                   "", "| gain | R* (lo) | hi | probes (radius: k/n) | theorem's radius |", "|---|---|---|---|---|"]
         for p in sorted(doc["points"], key=lambda p: float(np.max(p["gain"]))):
             probes = ", ".join(f"{q['radius']:.3g}: {q['k']}/{q['n']}" for q in p["probes"])
-            pred = "unbounded" if p.get("predicted_unbounded") else f"{p['predicted_radius']:.3g}"
+            pred = ("unbounded" if p.get("predicted_unbounded") else "n/a (not a paper law)"
+                    if p.get("predicted_radius") is None or math.isnan(p["predicted_radius"])
+                    else f"{p['predicted_radius']:.3g}")
             hi = "inf (censored)" if p.get("hi") is None else f"{p['hi']:.3g}"
             lines.append(f"| {p['gain']} | {p['lo']:.3g} | {hi} | {probes} | {pred} |")
         runs_file = pathlib.Path(doc["folder"]) / "runs.parquet"
