@@ -31,6 +31,7 @@ from ..simulation._metrics import (
     theta_star_reach,
     theta_star_tolerance,
 )
+from ..simulation._attraction import attraction_metrics
 from ..simulation._decay import theorem_rate_metrics
 from ..simulation._perturbation import Perturbation, PerturbationLevels
 from ..simulation._sharding import shard_batch
@@ -122,6 +123,7 @@ def simulate_sample(plan: Plan, inputs: dict) -> SampleRun:
         max_steps=cfg.solver.max_steps, divergence_bound=cfg.solver.divergence_bound,
         solver=cfg.solver.method, lockstep=cfg.solver.lockstep, dt0=cfg.solver.dt0, save_state=True,
         perturbation=sample_perturbation(plan, inputs),
+        torque_limit=None if cfg.actuator is None else jnp.asarray(cfg.actuator.torque_limit, jnp.float64),
     )
     sol = saved_at(sol_all, grid.output_rows)
     try:
@@ -150,6 +152,11 @@ def measure_sample(plan: Plan, inputs: dict) -> dict:
         success &= metrics["e_final"] <= cfg.success.e_final
     if cfg.success.theta_tilde_final is not None:
         success &= metrics["theta_tilde_final"] <= cfg.success.theta_tilde_final
+    if cfg.success.attraction is not None:  # the region's criterion, apart from the floor
+        chosen_attraction = attraction_metrics(sol.ts, e_norm, sol.status, ball=cfg.success.attraction.ball,
+                                               settle_time=cfg.settle_time)
+    else:
+        chosen_attraction = {}
     corrected = corrected_metrics(plan, sol, system.theta, kappa)
     lo, hi = cfg.output.hist_range
     series = jnp.stack([e_norm, th_norm, sol.y_norm])  # (signal, time), in SIGNALS order
@@ -165,6 +172,7 @@ def measure_sample(plan: Plan, inputs: dict) -> dict:
         chosen.update(stack_count=jnp.sum(sol.stack_recorded[0]), stack_times=sol.stack_times[0])
     return dict(
         **chosen,
+        **chosen_attraction,
         status=sol.status,
         success=success,
         t_end=sol.t_end,
@@ -300,6 +308,9 @@ def measure_chunk(plan: Plan, c: int, fn) -> ChunkResult:
         at, term = LYAPUNOV_COLUMNS
         cols[at] = np.asarray(out[at], np.float64)[v]
         cols[term] = np.asarray(out[term], np.int64)[v]
+    if "attracted" in out:
+        cols["attracted"] = np.asarray(out["attracted"])[v].astype(bool)
+        cols["e_tail_max"] = np.asarray(out["e_tail_max"], np.float64)[v]
     if "stack_count" in out:
         cols["stack_count"] = np.asarray(out["stack_count"], np.int64)[v]
         for k, column in enumerate(np.asarray(out["stack_times"], np.float64)[v].T):

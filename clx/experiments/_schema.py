@@ -37,7 +37,10 @@ Schema (defaults in brackets)::
     sampling:   q0 [0.0], theta ["nominal"], theta_hat0 [0.0], dq0 [0.0],
                 violate_assumption1: bool [false]  (needed to give a non-zero dq0),
                 q0_relative_to_desired: bool [false]  (q(0) = q_d(0) + the q0 draw; the q0_* columns
-                hold q(0))
+                hold q(0)),
+                shell: null | {e0: radius, theta_tilde0: null | radius}  initial errors on spheres
+                |e(0)| = e0, |theta_tilde(0)| = theta_tilde0, directions uniform (``shells.py``);
+                each radius a sampled scalar >= 0 (a grid sweeps shells); replaces q0 (and theta_hat0)
     solver:     {method [auto] (auto | tsit5 | kencarp5 | kencarp5_arm | kencarp4 | etdrk4 | rodas5 | rodas5p | euler),
                  rtol [1e-6], atol [1e-8], max_steps [100000], divergence_bound [1e6],
                  lockstep [false] (every run of a chunk takes the chunk's steps: see clx.simulate),
@@ -45,8 +48,15 @@ Schema (defaults in brackets)::
                  save times t1 k / (n_save - 1) must be multiples of it; adaptive methods: the first step)}
     output:     {n_save [101], n_trajectories [8], hist_bins [240], hist_range [[-14, 6]],
                  plots [true]}
-    success:    {e_final [0.01], theta_tilde_final [null]}   a sample succeeds when its status
-                is ok and its final errors are at most these (null: not required)
+    success:    {e_final [0.01], theta_tilde_final [null], attraction [null]}   a sample succeeds when
+                its status is ok and its final errors are at most these (null: not required);
+                attraction: {ball: > 0, settle_time [t1 / 2]} adds the region's criterion, per run
+                (columns attracted, e_tail_max: ok and |e(t)| <= ball for t >= settle_time)
+    search:     null | {start [0.25], r_max [16], bisections [4], threshold [0.95], confidence [0.95],
+                criterion [attracted] (attracted | success)}   the radius search of ``clx search``
+                (needs sampling.shell; n_samples runs per probe, at least clx.stats.smallest_clearing_batch)
+    actuator:   null | {torque_limit: number | [per joint]}   saturated torque, clip(tau, -l, l);
+                absent: unlimited (the loop bit for bit as before)
     perturbation: null | {noise_rms [0], noise_cutoff [30], disturbance_max [0],
                 disturbance_cutoff [5], coulomb [0], coulomb_eps [0.05], drift [0],
                 drift_omega [0.1], num_tones [16]}   robustness inputs (``clx.PerturbationLevels``,
@@ -77,9 +87,10 @@ from ._plant_params import nominal_value, split_system_params
 from ._registry import DEFAULT_TRAJECTORY, make_system
 from ..stacks._stack import Refresh, Stack
 from ._sampled import Sampled, plain_data
-from ._sections import (ControllerConfig, LinspaceTimes, OutputConfig, PerturbationConfig, SampleSizeRequest,
-                       SamplingConfig, SolverConfig, StackConfig, Strict, SuccessConfig, SystemConfig, TrajectoryConfig,
+from ._sections import (ActuatorConfig, ControllerConfig, LinspaceTimes, OutputConfig, PerturbationConfig, SampleSizeRequest,
+                       SamplingConfig, SearchConfig, SolverConfig, StackConfig, Strict, SuccessConfig, SystemConfig, TrajectoryConfig,
                        not_a_bool, perturbation_entries, request_problem, resolve_n_samples)
+from ._shells import shell_entries
 from . import _user_sections as user_sections
 
 
@@ -118,6 +129,8 @@ class ExperimentConfig(Strict):
     # a resume imports only files inside it unless told otherwise).
     _config_dir: str | None = PrivateAttr(default=None)
     perturbation: PerturbationConfig | None = None
+    actuator: ActuatorConfig | None = None
+    search: SearchConfig | None = None
 
     @model_validator(mode="before")
     @classmethod
@@ -127,6 +140,12 @@ class ExperimentConfig(Strict):
             if request_problem(data["n_samples"]) is None:
                 data = {**data, "n_samples_request": dict(data["n_samples"])}
         return data
+
+    @property
+    def settle_time(self) -> float | None:
+        """``success.attraction.settle_time`` resolved (``t1 / 2`` when not given); None without it."""
+        a = self.success.attraction
+        return None if a is None else (a.settle_time if a.settle_time is not None else 0.5 * self.t1)
 
     @model_validator(mode="after")
     def _request_matches(self):
@@ -144,6 +163,7 @@ class ExperimentConfig(Strict):
         axes = [(f"controller.gains.{k}", v) for k, v in self.controller.gains.items() if v.is_grid]
         axes += [(f"sampling.{k}", v) for k, v in self.sampling.entries().items() if v.is_grid]
         axes += [(f"perturbation.{k}", v) for k, v in perturbation_entries(self.perturbation).items() if v.is_grid]
+        axes += [(f"sampling.shell.{k}", v) for k, v in shell_entries(self.sampling.shell).items() if v.is_grid]
         return axes
 
     @property
@@ -233,6 +253,16 @@ class ExperimentConfig(Strict):
         d["chunk_size"] = self.resolved_chunk_size
         if d.get("n_samples_request") is None:
             d.pop("n_samples_request", None)
+        if d["sampling"].get("shell", 0) is None:
+            d["sampling"].pop("shell")  # no shells: the config and fingerprint from before the option
+        elif d["sampling"]["shell"].get("theta_tilde0", 0) is None:
+            d["sampling"]["shell"].pop("theta_tilde0")
+        if d.get("actuator", 0) is None:
+            d.pop("actuator")  # unlimited actuators: the config and fingerprint from before the option
+        if d.get("search", 0) is None:
+            d.pop("search")
+        if d["success"].get("attraction", 0) is None:
+            d["success"].pop("attraction")
         if d.get("perturbation", 0) is None:
             d.pop("perturbation")  # no section: the exact loop, and the fingerprint of a config without it
         if import_user_code or not user_sections.is_user_controller(self):

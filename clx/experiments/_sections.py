@@ -8,12 +8,13 @@ import dataclasses
 from typing import Annotated, Any, Literal
 
 import numpy as np
-from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, PlainSerializer, ValidationInfo
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, PlainSerializer, ValidationInfo, model_validator
 
 from ..simulation._solver_choice import SOLVERS
 from ..stacks._policy import FixedInstants, SingularValueMax, SlidingWindow, ThresholdNovelty
 from ..stats._confidence import chernoff_sample_size
-from ._sampled import Sampled, SampledGain, SampledInput, SampledParam, as_array, as_number, parse_sampled
+from ._sampled import (Sampled, SampledGain, SampledInput, SampledParam, as_array, as_number, can_be_nonzero,
+                       parse_sampled)
 
 
 class Strict(BaseModel):
@@ -133,6 +134,29 @@ class StackConfig(Strict):
         return np.asarray(self.times, float)
 
 
+def _parse_radius(raw):
+    """A shell radius: a sampled scalar (a number, a distribution but normal, a grid), never negative."""
+    value = parse_sampled(raw, relative=False, normal=False, what="a shell radius")
+    if value.shape() != ():
+        raise ValueError(f"a shell radius is a scalar, got shape {value.shape()}")
+    if any(float(v) < 0 for v in value.support()):
+        raise ValueError(f"a shell radius must be >= 0, got {value.raw!r}")
+    return value
+
+
+SampledRadius = Annotated[Any, BeforeValidator(_parse_radius),
+                          PlainSerializer(lambda s: s.raw if isinstance(s, Sampled) else s, return_type=Any)]
+
+
+class ShellConfig(Strict):
+    """``sampling.shell``: radii of the initial errors in the theorem's coordinates, directions
+    uniform on each sphere (``clx.experiments._shells``)."""
+
+    e0: SampledRadius = Field(description="|e(0)|: q(0) = q_d(0) - e0 u, u uniform on the unit sphere")
+    theta_tilde0: SampledRadius | None = Field(
+        None, description="|theta_tilde(0)|: theta_hat(0) = theta - theta_tilde0 v (null: sampling.theta_hat0)")
+
+
 class SamplingConfig(Strict):
     q0: SampledInput = Field(default_factory=lambda: parse_sampled(0.0, relative=False))
     theta: SampledParam = Field(default_factory=lambda: parse_sampled("nominal", relative=True))
@@ -140,6 +164,23 @@ class SamplingConfig(Strict):
     dq0: SampledInput = Field(default_factory=lambda: parse_sampled(0.0, relative=False))
     violate_assumption1: bool = False
     q0_relative_to_desired: bool = Field(False, description="q(0) = q_d(0) + the q0 draw")
+    shell: ShellConfig | None = None
+
+    @model_validator(mode="after")
+    def _shell_owns_its_inputs(self):
+        """With a shell the shell sets q(0) (and theta_hat(0) with theta_tilde0): no second source."""
+        if self.shell is None:
+            return self
+        clash = [] if (self.q0.kind == "fixed" and not can_be_nonzero(self.q0)) else ["q0"]
+        if self.q0_relative_to_desired:
+            clash.append("q0_relative_to_desired")
+        if self.shell.theta_tilde0 is not None and not (self.theta_hat0.kind == "fixed"
+                                                        and not can_be_nonzero(self.theta_hat0)):
+            clash.append("theta_hat0")
+        if clash:
+            raise ValueError(f"shell sets q(0){' and theta_hat(0)' if self.shell.theta_tilde0 is not None else ''}; "
+                             f"leave {', '.join('sampling.' + c for c in clash)} out (at its default)")
+        return self
 
     def entries(self) -> dict[str, Sampled]:
         return {"q0": self.q0, "theta": self.theta, "theta_hat0": self.theta_hat0, "dq0": self.dq0}
@@ -166,9 +207,50 @@ class OutputConfig(Strict):
                                                  "(laws with a `lyapunov` member; clx.simulation.LYAPUNOV_RULE)")
 
 
+class AttractionConfig(Strict):
+    """``success.attraction``: the region's criterion (``clx.simulation._attraction``): status ok and
+    ``|e(t)| <= ball`` at every saved ``t >= settle_time`` (default ``t1 / 2``)."""
+
+    ball: float = Field(gt=0, description="radius of the tracking ball (rad)")
+    settle_time: float | None = Field(None, gt=0, description="from when the run must stay in the ball [t1 / 2]")
+
+
 class SuccessConfig(Strict):
     e_final: float | None = Field(1e-2, gt=0)
     theta_tilde_final: float | None = Field(None, gt=0)
+    attraction: AttractionConfig | None = None
+
+
+class SearchConfig(Strict):
+    """``search``: the radius search per grid point (``clx.experiments.radius_search``, ``clx search``):
+    doubling from ``start`` up to ``r_max``, then ``bisections`` bisections; each probe runs
+    ``n_samples`` shell samples at one ``|e(0)|`` and passes when the Clopper-Pearson lower bound
+    of the ``criterion``'s success fraction (at ``confidence``) clears ``threshold``."""
+
+    start: float = Field(0.25, gt=0, description="the first probe's |e(0)| (rad)")
+    r_max: float = Field(16.0, gt=0, description="the largest |e(0)| probed (rad); a pass there is censored")
+    bisections: int = Field(4, ge=0, le=30)
+    threshold: float = Field(0.95, gt=0, le=1)
+    confidence: float = Field(0.95, gt=0, lt=1)
+    criterion: Literal["attracted", "success"] = Field(
+        "attracted", description="attracted: success.attraction's ball; success: the config's final thresholds")
+
+
+def _parse_limit(raw):
+    """A torque limit: a number or one per joint, each finite and > 0."""
+    value = as_array(raw, "torque_limit")
+    if value.ndim > 1:
+        raise ValueError(f"torque_limit is a number or one per joint, got {raw!r}")
+    if not np.all(value > 0):
+        raise ValueError(f"torque_limit must be > 0, got {value.tolist()}")
+    return value.tolist()
+
+
+class ActuatorConfig(Strict):
+    """``actuator``: the actuators' limits (``clx.simulation._saturation``); absent: unlimited."""
+
+    torque_limit: Annotated[Any, BeforeValidator(_parse_limit)] = Field(
+        description="|tau_j| <= torque_limit_j (N m): a number or one per joint")
 
 
 class SampleSizeRequest(Strict):
