@@ -19,7 +19,7 @@ n_samples: 1024
 chunk_size: 256
 t1: 200.0
 # 1001 saves (every 0.2 s): the decay phase (|y| falls ~2 decades at ~1.3 1/s) needs points to be fitted
-output: {n_save: 1001}
+output: {n_save: 1001, lyapunov: true}
 system: {name: two_link_planar}
 trajectory: {name: sinusoid_ramp}
 controller:

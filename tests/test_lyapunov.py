@@ -72,3 +72,41 @@ def test_the_terms_sum_to_the_derivative_of_v_and_the_cross_term_matches_numpy()
         largest = max(terms, key=lambda k: float(terms[k][row]))
         assert names[3 + int(columns["vdot_breaking_term"])] == largest
         assert vdot[row] > float(bound[row]) and at >= INSTANTS[-1]
+
+
+def _recorded_folder(tmp_path):
+    """A folder as the store records it: 5 ok runs with a bound (2 break it: the cross term, then the
+    damping term), 1 run whose theorem gives no bound, 1 failed run; one kept series."""
+    import pandas as pd
+    import xarray as xr
+
+    from clx.report._inputs import Folder
+
+    terms = ["cl_decrease", "cl_residual", "damping", "model_residual", "position", "robust"]
+    df = pd.DataFrame(dict(
+        status=["ok"] * 6 + ["max_steps"],
+        rate_theorem=[0.05] * 5 + [np.nan, 0.05],
+        vdot_bound_violated_at=[12.0, np.nan, 30.0, np.nan, np.nan, np.nan, np.nan],
+        vdot_breaking_term=[1, -1, 2, -1, -1, -1, -1],
+    ))
+    t = np.linspace(0.0, 1.0, 11)
+    series = np.random.default_rng(0).normal(size=(1, t.size, 3 + len(terms)))
+    traj = xr.Dataset({"lyapunov": (("sample", "time", "term"), series)},
+                      coords=dict(sample=[0], time=t, term=["V", "vdot", "vdot_bound", *terms]))
+    return Folder(path=tmp_path / "conditions", config=dict(name="conditions"), manifest=dict(rules=dict(lyapunov="RULE")),
+                  facts=[{}], df=df, meta=dict(experiment="rates", label="inside (kn01)/(kn02)"), ts=None, traj=traj)
+
+
+def test_the_report_counts_violations_over_runs_with_a_bound_and_names_the_breaking_term(tmp_path):
+    from clx.report._lyapunov_section import lyapunov_rows, lyapunov_section
+    from clx.report._text import Writer
+
+    folder = _recorded_folder(tmp_path)
+    rows = lyapunov_rows(folder)
+    assert rows["n"] == 5 and rows["k"] == 2 and rows["median_at"] == 21.0
+    assert rows["counts"] == {"cl_residual": 1, "damping": 1}
+    rep = Writer([folder], tmp_path / "report.md")
+    lyapunov_section(rep)
+    text = "\n".join(rep.lines)
+    assert "## Lyapunov evidence" in text and "RULE" in text and "| inside (kn01)/(kn02) | 5 | 2 (40.0 %" in text
+    assert (tmp_path / "figures" / "lyapunov_conditions.png").exists()

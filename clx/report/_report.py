@@ -19,6 +19,7 @@ from . import _sections as S
 from .._errors import ConfigError
 from ._falsification import falsification_section, find_falsifications
 from ._inputs import MissingFactsError, load_folders
+from ._lyapunov_section import lyapunov_section
 from ._robustness import robustness, what_holds
 from ._stack_sections import stack
 from ._text import Writer
@@ -34,6 +35,7 @@ def write_report(rep: Writer) -> pathlib.Path:
     S.semiglobal(rep)
     S.baselines(rep)
     S.bound_check(rep)
+    lyapunov_section(rep)
     robustness(rep)
     what_holds(rep)
     S.paper_flaws(rep)
