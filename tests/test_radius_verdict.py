@@ -62,4 +62,19 @@ def test_runs_not_attracted_are_told_apart():
 
     runs = pd.DataFrame(dict(attracted=[True, False, False, False, False], status=["ok", "diverged", "ok", "ok", "max_steps"],
                              e_final=[1e-3, np.nan, 0.01, 0.4, np.nan], ball=0.05))
-    assert failure_kinds(runs) == dict(failed=2, late=1, stalled=1)
+    assert failure_kinds(runs) == dict(failed=2, diverged=1, max_steps=1, late=1, stalled=1)
+
+
+def test_edges_made_only_of_late_or_out_of_steps_runs_decide_nothing():
+    """The same growing brackets hold when a miss diverged or stalled, and are inconclusive when every miss
+    was still converging at t1 or stopped by the step limit (the experiment's edge, not the region's)."""
+    growing = _points([(0.5, 0.6), (1.0, 1.2), (2.1, 2.3)])
+    lost = dict(failed=1, diverged=1, max_steps=0, late=5, stalled=0)
+    assert radius_verdict(growing, kinds=lost).verdict == HOLDS
+    assert radius_verdict(growing, kinds=dict(lost, diverged=0, stalled=2)).verdict == HOLDS
+    horizon = dict(failed=3, diverged=0, max_steps=3, late=6, stalled=0)
+    v = radius_verdict(growing, kinds=horizon)
+    assert v.verdict == INCONCLUSIVE and "not losses of attraction" in v.reason and "6 were still converging" in v.reason
+    saturating = _points([(1.0, 1.2), (2.1, 2.3), (2.1, 2.3)])
+    assert radius_verdict(saturating, kinds=lost).verdict == FAILS
+    assert radius_verdict(saturating, kinds=horizon).verdict == INCONCLUSIVE

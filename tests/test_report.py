@@ -158,6 +158,17 @@ def test_report_has_a_verdict_per_claim(tiny, tmp_path):
         assert (tmp_path / fig).is_file(), fig
 
 
+def test_report_reads_radius_search_folders_beside_the_results(tiny, tmp_path):
+    """A recorded ``clx search`` folder (the shipped Theorem 2 search, whose misses were all still
+    converging at t1) gets its section, with the verdict its failure kinds allow."""
+    search = tmp_path / "search"
+    shutil.copytree(pathlib.Path(__file__).resolve().parents[1] / "experiments/results/region/region_ofb_gradient", search)
+    text = report([tiny, search], out=tmp_path / "report.md").read_text()
+    section = text[text.index("## The semi-global region measured to its edge"):]
+    assert "### region-ofb-gradient" in section and "not losses of attraction" in section
+    assert (tmp_path / "figures" / "radius.png").is_file()
+
+
 def test_report_cli(tiny, tmp_path):
     out = tmp_path / "r.md"
     res = CliRunner().invoke(main, ["report", str(tiny / "thm1"), str(tiny / "kt"), "--out", str(out)])

@@ -34,7 +34,9 @@ RADIUS_CRITERION = (
     "fraction clears the threshold) gives `R*` in a bracket `[lo, hi]`. **holds** (R* grows): every "
     "step up in gain gives `lo(next) > hi(previous)` (non-overlapping brackets). **fails** (R* "
     "saturates): the two largest gains' brackets overlap or fall, with an edge seen at the largest "
-    "gain. Otherwise **inconclusive**.")
+    "gain. Otherwise **inconclusive**, and always when no run that missed diverged or stalled outside the ball "
+    "(runs still converging at t1, or stopped by the solver's step limit, set an edge of the experiment, not of "
+    "the region).")
 
 
 def _hi(p) -> float:
@@ -48,8 +50,18 @@ def _above(upper, lower) -> bool:
     return float(upper["lo"]) > _hi(lower)
 
 
-def radius_verdict(points: list[dict], claim: str = "semiglobal_radius") -> Verdict:
-    """The verdict on ``points`` (``{gain, lo, hi, censored}`` per gain; ``hi`` None when censored)."""
+def attraction_lost(kinds: dict[str, int] | None) -> bool:
+    """Whether the misses behind the edges include a loss of attraction: a run that diverged or
+    stalled outside the ball. Runs stopped by the solver's step limit or still converging at ``t1``
+    (``late``) set an edge of the experiment (its solver, its horizon), not of the region.
+    ``None`` (the kinds were not recorded): assumed lost."""
+    return kinds is None or kinds.get("diverged", 0) + kinds.get("stalled", 0) > 0
+
+
+def radius_verdict(points: list[dict], claim: str = "semiglobal_radius", kinds: dict[str, int] | None = None) -> Verdict:
+    """The verdict on ``points`` (``{gain, lo, hi, censored}`` per gain; ``hi`` None when censored);
+    ``kinds``: ``failure_kinds`` of the probes' runs. Edges made only of late or out-of-steps runs
+    decide nothing (``attraction_lost``): the verdict is then inconclusive, whatever the brackets."""
     pts = sorted((p for p in points if p.get("gain") is not None), key=lambda p: float(np.max(p["gain"])))
     nums = dict(radius={str(p["gain"]): [float(p["lo"]), None if p.get("hi") is None else float(p["hi"])]
                         for p in pts})
@@ -60,6 +72,11 @@ def radius_verdict(points: list[dict], claim: str = "semiglobal_radius") -> Verd
         return f"{p['gain']}: [{float(p['lo']):.3g}, {'inf' if p.get('hi') is None else format(float(p['hi']), '.3g')}]"
 
     series = "; ".join(text(p) for p in pts)
+    if not attraction_lost(kinds) and not all(p["censored"] for p in pts):
+        return Verdict(claim, INCONCLUSIVE, f"the edges are not losses of attraction: of the runs that missed, "
+                       f"{kinds.get('late', 0)} were still converging at t1 and {kinds.get('max_steps', 0)} hit the "
+                       f"solver's step limit, none diverged or stalled (a longer t1 or another solver moves these "
+                       f"edges; {series})", RADIUS_CRITERION, nums)
     steps = [_above(b, a) for a, b in zip(pts[:-1], pts[1:])]
     if all(steps):
         return Verdict(claim, HOLDS, f"R* grows with non-overlapping brackets at every step ({series})",
@@ -78,8 +95,10 @@ def failure_kinds(runs) -> dict[str, int]:
     and ``stalled`` (ok, still outside the ball at ``t1``). ``late`` marks an edge set by the time
     budget ``t1``, not a loss of attraction."""
     bad = runs[~runs["attracted"].astype(bool)]
-    ok = bad["status"].astype(str) == "ok"
-    return dict(failed=int((~ok).sum()), late=int((ok & (bad["e_final"] <= bad["ball"])).sum()),
+    status = bad["status"].astype(str)
+    ok = status == "ok"
+    return dict(failed=int((~ok).sum()), diverged=int((status == "diverged").sum()),
+                max_steps=int((status == "max_steps").sum()), late=int((ok & (bad["e_final"] <= bad["ball"])).sum()),
                 stalled=int((ok & ~(bad["e_final"] <= bad["ball"])).sum()))
 
 
@@ -127,7 +146,13 @@ def radius_section(folders, figure_path: pathlib.Path | None = None) -> str:
     docs = [read_search(f) for f in folders]
     lines = ["## The semi-global region measured to its edge", "", RADIUS_CRITERION, ""]
     for doc in docs:
-        v = radius_verdict(doc["points"])
+        kinds = None
+        runs_file = pathlib.Path(doc["folder"]) / "runs.parquet"
+        if runs_file.exists() and doc.get("ball") is not None:
+            import pandas as pd
+
+            kinds = failure_kinds(pd.read_parquet(runs_file).assign(ball=doc["ball"]))
+        v = radius_verdict(doc["points"], kinds=kinds)
         limit = doc.get("torque_limit")
         lines += [f"### {doc['name']} ({doc['theorem']}, gain {doc['gain_name']})", "",
                   f"Criterion `{doc['criterion']}` (ball {doc.get('ball')} rad from t = {doc.get('settle_time')} s of "
@@ -141,12 +166,9 @@ def radius_section(folders, figure_path: pathlib.Path | None = None) -> str:
                     else f"{p['predicted_radius']:.3g}")
             hi = "inf (censored)" if p.get("hi") is None else f"{p['hi']:.3g}"
             lines.append(f"| {p['gain']} | {p['lo']:.3g} | {hi} | {probes} | {pred} |")
-        runs_file = pathlib.Path(doc["folder"]) / "runs.parquet"
-        if runs_file.exists() and doc.get("ball") is not None:
-            import pandas as pd
-
-            kinds = failure_kinds(pd.read_parquet(runs_file).assign(ball=doc["ball"]))
-            lines += ["", f"Runs not attracted, over all probes: {kinds['failed']} failed (diverged or out of steps), "
+        if kinds is not None:
+            lines += ["", f"Runs not attracted, over all probes: {kinds['diverged']} diverged, {kinds['max_steps']} "
+                          f"out of steps, "
                           f"{kinds['late']} late (ok and |e(t1)| <= ball: converging, outside the ball after "
                           f"t = {doc.get('settle_time')} s), {kinds['stalled']} stalled (outside the ball at t1)."]
         lines += ["", v.line(), ""]

@@ -20,6 +20,7 @@ from .._errors import ConfigError
 from ._falsification import falsification_section, find_falsifications
 from ._inputs import MissingFactsError, load_folders
 from ._lyapunov_section import lyapunov_section
+from ._radius import RADIUS_PLOT, SEARCH_FILE, radius_section
 from ._robustness import robustness, what_holds
 from ._stack_sections import stack
 from ._text import Writer
@@ -33,6 +34,8 @@ def write_report(rep: Writer) -> pathlib.Path:
         S.theorem(rep, key)
     stack(rep)
     S.semiglobal(rep)
+    if getattr(rep, "searches", []):  # clx search folders: R*(gain) with its verdict
+        rep.w(radius_section(rep.searches, rep.figdir / RADIUS_PLOT))
     S.baselines(rep)
     S.bound_check(rep)
     lyapunov_section(rep)
@@ -43,6 +46,14 @@ def write_report(rep: Writer) -> pathlib.Path:
     S.summary(rep)
     rep.out.write_text("\n".join(rep.lines) + "\n")
     return rep.out
+
+
+def find_searches(dirs) -> list[pathlib.Path]:
+    """The radius-search folders (``clx search``: a ``search.json``) in or under ``dirs``."""
+    found = []
+    for d in map(pathlib.Path, dirs):
+        found += [d] if (d / SEARCH_FILE).exists() else [p.parent for p in sorted(d.rglob(SEARCH_FILE))]
+    return found
 
 
 def report(dirs, out=None) -> pathlib.Path:
@@ -57,6 +68,7 @@ def report(dirs, out=None) -> pathlib.Path:
     out.parent.mkdir(parents=True, exist_ok=True)
     rep = Writer(folders, out)
     rep.falsifications = find_falsifications(dirs)  # clx falsify folders: a line per searched claim
+    rep.searches = find_searches(dirs)
     return write_report(rep)
 
 
