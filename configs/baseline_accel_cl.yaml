@@ -22,3 +22,5 @@ sampling:
   theta_hat0: 0.0
   theta: {relative_uniform: 0.2}
 solver: {rtol: 1.0e-6, atol: 1.0e-8, max_steps: 100000}
+# the folder's role in `clx report` (clx/report/_roles.py)
+report: {experiment: baseline, label: "acceleration CL, singular-value-max selection"}

@@ -1,23 +1,8 @@
 # Robustness (SPEC section 7): unmodelled Coulomb friction F_c tanh(q'/0.05) in N m, over a grid of levels (0 = the exact loop).
-# The OFB composite law of configs/thm3_ofb_composite.yaml with its gains, stack and random batch; 256 runs per level.
 # Levels fixed before any run; the other robustness inputs are off.
+extends: robust/ofb_composite.yaml
 name: exp-robust-coulomb-ofb-composite
 description: Robustness of the OFB composite law to unmodelled Coulomb friction F_c tanh(q'/0.05) in N m
-seed: 0
-n_samples: 256
-chunk_size: 1024
-t1: 30.0
-system: {name: two_link_planar}
-trajectory: {name: sinusoid_ramp}
-controller:
-  name: ofb_composite
-  gains: {k: 5.0, ks: 20.0, alpha1: 2.0, alpha2: 1.0, alpha3: 1.0, P0: 5.0, k_theta: 1.0, beta: 5.0}
-stack:
-  times: {linspace: [0.5, 5.0, 20]}
-sampling:
-  q0: {uniform: [-0.5, 0.5]}
-  theta_hat0: 0.0
-  theta: {relative_uniform: 0.2}
-solver: {rtol: 1.0e-6, atol: 1.0e-8, max_steps: 100000}
 perturbation:
   coulomb: {grid: [0.0, 0.1, 0.5, 2.0]}
+report: {variable: coulomb}

@@ -19,3 +19,5 @@ sampling:
   theta_hat0: 0.0
   theta: {relative_uniform: 0.2}
 solver: {rtol: 1.0e-6, atol: 1.0e-8, max_steps: 200000}
+# the folder's role in `clx report` (clx/report/_roles.py)
+report: {experiment: semiglobal, claim: thm1, label: "semi-global FSFB (k_n1)"}

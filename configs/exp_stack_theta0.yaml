@@ -25,3 +25,5 @@ sampling:
       - [3.473, 0.196, 0.242, 5.3, 1.1]
   theta: {relative_uniform: 0.2}
 solver: {rtol: 1.0e-6, atol: 1.0e-8, max_steps: 100000}
+# the folder's role in `clx report` (clx/report/_roles.py)
+report: {experiment: stack, variable: theta_hat0, label: theta_hat0 sweep}

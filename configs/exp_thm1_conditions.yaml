@@ -34,3 +34,5 @@ sampling:
 # max_steps 50,000 per segment (half the default): a run needs 1,500-2,000 steps in all, so a draw
 # that stalled would be flagged (status max_steps) without holding the batch to 100,000 iterations.
 solver: {method: rodas5, rtol: 1.0e-6, atol: 1.0e-8, max_steps: 50000}
+# the folder's role in `clx report` (clx/report/_roles.py)
+report: {experiment: rates, claim: thm1, label: "thm1 inside (kn01)/(kn02)", in_hypotheses: true}

@@ -4,9 +4,10 @@
     python experiments/run_all.py --scale moderate    # ~15 min on 2 CPU cores: 256 runs per batch
     python experiments/run_all.py --scale full        # the configs' own sizes (4096 per batch)
 
-Each experiment is a config in ``configs/`` run with ``clx.experiments.run`` into
-``OUT/<name>/``; beside its results the driver writes ``clx_experiment.json`` (the folder's role
-in the report). Finished folders are skipped (``--force`` reruns them; a partial one resumes).
+Each experiment is a config in ``configs/`` run with ``clx run`` into ``OUT/<name>/``; the
+config's own ``report:`` section is the folder's role in the report (recorded in its
+``config.yaml`` and ``manifest.json``), so ``clx run configs/X.yaml`` alone gives the same folder.
+Finished folders are skipped (``--force`` reruns them; a partial one resumes).
 Then ``clx.experiments.report`` (``clx report OUT``) writes ``OUT/report.md`` (``--report`` to put it elsewhere, e.g.
 ``experiments/results/REPORT.md``). The Theorem-1 batch (``thm1``), the four baselines and the
 three stack placements share seed, n_samples, sampling and t1: they run on the same random
@@ -30,7 +31,6 @@ from __future__ import annotations
 
 import argparse
 import concurrent.futures
-import json
 import os
 import pathlib
 import shutil
@@ -50,43 +50,31 @@ CONFIGS = ROOT / "configs"
 _BESIDE = pathlib.Path(sys.executable).parent / "clx"
 CLX = str(_BESIDE) if _BESIDE.exists() else shutil.which("clx") or "clx"
 
-# name -> (config file, size group, side-car meta)
+# name -> (config file, size group); the folder's role in the report is the config's report: section
 EXPERIMENTS = {
-    "thm1": ("thm1_fsfb.yaml", "batch", dict(experiment="rates", claim="thm1", label="thm1 default")),
-    "thm2": ("thm2_ofb_gradient.yaml", "ofb", dict(experiment="rates", claim="thm2", label="thm2 default")),
-    "thm3": ("thm3_ofb_composite.yaml", "ofb", dict(experiment="rates", claim="thm3", label="thm3 default")),
-    "thm1_conditions": ("exp_thm1_conditions.yaml", "conditions",
-                        dict(experiment="rates", claim="thm1", label="thm1 inside (kn01)/(kn02)", in_hypotheses=True)),
-    "baseline_no_cl": ("baseline_no_cl.yaml", "batch", dict(experiment="baseline", label="no CL (k_theta = 0)")),
-    "baseline_slotine_li": ("baseline_slotine_li.yaml", "batch", dict(experiment="baseline", label="Slotine-Li")),
-    "baseline_icl": ("baseline_icl.yaml", "batch", dict(experiment="baseline", label="integral-CL stack (Y_f)")),
-    "baseline_accel_cl": ("baseline_accel_cl.yaml", "batch",
-                          dict(experiment="baseline", label="acceleration CL, singular-value-max selection")),
-    "baseline_refreshed": ("baseline_refreshed.yaml", "batch",
-                           dict(experiment="baseline", label="refreshed stack (5 s)", variable="refresh")),
-    "stack_early": ("exp_stack_early.yaml", "batch",
-                    dict(experiment="stack", variable="placement", label="early (0.2-2 s)")),
-    "stack_late": ("exp_stack_late.yaml", "batch",
-                   dict(experiment="stack", variable="placement", label="late (10-15 s)")),
-    "stack_spread": ("exp_stack_spread.yaml", "batch",
-                     dict(experiment="stack", variable="placement", label="spread (0.5-25 s)")),
-    "stack_ktheta": ("exp_stack_ktheta.yaml", "grid", dict(experiment="stack", variable="k_theta", label="k_theta sweep")),
-    "stack_theta0": ("exp_stack_theta0.yaml", "grid",
-                     dict(experiment="stack", variable="theta_hat0", label="theta_hat0 sweep")),
-    "semiglobal_fsfb": ("exp_semiglobal_fsfb.yaml", "grid",
-                        dict(experiment="semiglobal", claim="thm1", label="semi-global FSFB (k_n1)")),
-    "semiglobal_ofb_gradient": ("exp_semiglobal_ofb_gradient.yaml", "grid_ofb",
-                                dict(experiment="semiglobal", claim="thm2", label="semi-global OFB gradient (k)")),
-    "semiglobal_ofb_composite": ("exp_semiglobal_ofb_composite.yaml", "grid_ofb",
-                                 dict(experiment="semiglobal", claim="thm3", label="semi-global OFB composite (k)")),
+    "thm1": ("thm1_fsfb.yaml", "batch"),
+    "thm2": ("thm2_ofb_gradient.yaml", "ofb"),
+    "thm3": ("thm3_ofb_composite.yaml", "ofb"),
+    "thm1_conditions": ("exp_thm1_conditions.yaml", "conditions"),
+    "baseline_no_cl": ("baseline_no_cl.yaml", "batch"),
+    "baseline_slotine_li": ("baseline_slotine_li.yaml", "batch"),
+    "baseline_icl": ("baseline_icl.yaml", "batch"),
+    "baseline_accel_cl": ("baseline_accel_cl.yaml", "batch"),
+    "baseline_refreshed": ("baseline_refreshed.yaml", "batch"),
+    "stack_early": ("exp_stack_early.yaml", "batch"),
+    "stack_late": ("exp_stack_late.yaml", "batch"),
+    "stack_spread": ("exp_stack_spread.yaml", "batch"),
+    "stack_ktheta": ("exp_stack_ktheta.yaml", "grid"),
+    "stack_theta0": ("exp_stack_theta0.yaml", "grid"),
+    "semiglobal_fsfb": ("exp_semiglobal_fsfb.yaml", "grid"),
+    "semiglobal_ofb_gradient": ("exp_semiglobal_ofb_gradient.yaml", "grid_ofb"),
+    "semiglobal_ofb_composite": ("exp_semiglobal_ofb_composite.yaml", "grid_ofb"),
 }
-ROBUST_LAWS = {"fsfb": "FSFB", "ofb_gradient": "OFB gradient", "ofb_composite": "OFB composite", "no_cl": "no CL",
-               "icl": "ICL"}
-ROBUST_INPUTS = {"noise": "noise_rms", "disturbance": "disturbance_max", "coulomb": "coulomb", "drift": "drift"}
-for _inp, _level in ROBUST_INPUTS.items():  # 6. robustness: one input's level grid per law (SPEC section 7)
-    for _law, _label in ROBUST_LAWS.items():
-        EXPERIMENTS[f"robust_{_inp}_{_law}"] = (f"exp_robust_{_inp}_{_law}.yaml", "robust",
-                                               dict(experiment="robustness", variable=_level, label=_label))
+ROBUST_LAWS = ("fsfb", "ofb_gradient", "ofb_composite", "no_cl", "icl")
+ROBUST_INPUTS = ("noise", "disturbance", "coulomb", "drift")
+for _inp in ROBUST_INPUTS:  # 6. robustness: one input's level grid per law (SPEC section 7)
+    for _law in ROBUST_LAWS:
+        EXPERIMENTS[f"robust_{_inp}_{_law}"] = (f"exp_robust_{_inp}_{_law}.yaml", "robust")
 SAME_BATCH = ("thm1", "baseline_no_cl", "baseline_slotine_li", "baseline_icl", "baseline_accel_cl", "baseline_refreshed",
               "stack_early", "stack_late", "stack_spread")
 
@@ -97,7 +85,6 @@ SCALES = {
     "full": dict(batch=None, ofb=None, conditions=None, grid=None, grid_ofb=None, robust=None),
 }
 MAX_TRAJECTORIES = 4096  # per-run trajectories kept (for the per-run stall test of the floor)
-SIDE_CAR = "clx_experiment.json"  # a folder's role in the report (read by clx.experiments.report)
 
 
 def overrides_for(config_path: pathlib.Path, group: str, scale: str) -> list[str]:
@@ -114,7 +101,7 @@ def overrides_for(config_path: pathlib.Path, group: str, scale: str) -> list[str
 
 
 def run_one(name: str, out_root: pathlib.Path, scale: str, force: bool) -> pathlib.Path:
-    file, group, meta = EXPERIMENTS[name]
+    file, group = EXPERIMENTS[name]
     out = out_root / name
     if (out / "manifest.json").exists() and (out / "summary.parquet").exists() and not force:
         print(f"[run_all] {name}: already done in {out}", flush=True)
@@ -131,7 +118,6 @@ def run_one(name: str, out_root: pathlib.Path, scale: str, force: bool) -> pathl
         if log.returncode != 0:
             raise RuntimeError(f"{name}: `clx run` exited {log.returncode}:\n{log.stdout[-2000:]}{log.stderr[-4000:]}")
         print(f"[run_all] {name}: {time.perf_counter() - t0:.0f} s", flush=True)
-    (out / SIDE_CAR).write_text(json.dumps({**meta, "scale": scale, "config": f"configs/{file}"}, indent=2))
     return out
 
 

@@ -194,11 +194,13 @@ def test_shipped_experiment_configs_validate_at_every_scale():
     spec.loader.exec_module(run_all)
     from clx.experiments import load_config
 
-    for name, (file, group, meta) in run_all.EXPERIMENTS.items():
+    for name, (file, group) in run_all.EXPERIMENTS.items():
         for scale in run_all.SCALES:
             cfg = load_config(ROOT_CONFIGS / file, run_all.overrides_for(ROOT_CONFIGS / file, group, scale))
             assert cfg.n_samples >= 1, name
-        assert meta["experiment"] in ("rates", "baseline", "stack", "semiglobal", "robustness")
+        # the folder's role in the report is the config's own report: section (no side-car, no name guessing)
+        assert cfg.report is not None, name
+        assert cfg.report.experiment in ("rates", "baseline", "stack", "semiglobal", "robustness"), name
     # the same-batch folders share what determines the random inputs
     base = load_config(ROOT_CONFIGS / run_all.EXPERIMENTS["thm1"][0])
     for name in run_all.SAME_BATCH:

@@ -1,7 +1,6 @@
 """Robustness inputs through the runner (config -> sampling -> measure -> store), the corrected-claim
 verdict rules on synthetic tables, and the report's Robustness / What-does-hold sections."""
 
-import json
 import re
 
 import numpy as np
@@ -35,7 +34,8 @@ def report_runs(tmp_path_factory):
     tree's ``thm1`` folder (the same config and overrides, built once per test run); read only."""
     root = tmp_path_factory.mktemp("robust")
     return dict(exact=tiny_results(tmp_path_factory) / "thm1",
-                noise4=run(root / "noise4", "n_samples=2", "chunk_size=4", NOISE))
+                noise4=run(root / "noise4", "n_samples=2", "chunk_size=4", NOISE,
+                           "report={experiment: robustness, variable: noise_rms, label: tiny noise}"))
 
 
 @pytest.fixture(scope="module")
@@ -160,8 +160,6 @@ def test_recovery_rule():
 
 def test_report_has_robustness_and_what_holds_sections(report_runs, tmp_path):
     runs = report_runs
-    (runs["noise4"] / "clx_experiment.json").write_text(json.dumps(
-        dict(experiment="robustness", variable="noise_rms", label="tiny noise")))
     path = report([runs["exact"], runs["noise4"]], out=tmp_path / "report.md")
     text = path.read_text()
     assert "## Robustness" in text and "## What does hold" in text

@@ -2,7 +2,6 @@
 test run with ``clx.run_experiment`` (2 folders, a few short runs each)."""
 
 import fcntl
-import json
 import os
 import pathlib
 import shutil
@@ -46,9 +45,9 @@ def _build(root: pathlib.Path) -> pathlib.Path:
     import clx
 
     cfg = ROOT / "configs" / "thm1_fsfb.yaml"
-    clx.run_experiment(cfg, root / "thm1", overrides=TINY + THM1, progress=False)
-    (root / "thm1" / "clx_experiment.json").write_text(json.dumps(dict(experiment="rates", claim="thm1", label="tiny thm1")))
+    # the folders' roles in the report: the config's report: section (outside the fingerprint)
+    clx.run_experiment(cfg, root / "thm1", overrides=TINY + THM1 + ["report.label=tiny thm1"], progress=False)
     clx.run_experiment(cfg, root / "kt", progress=False, overrides=TINY + [
-        "n_samples=3", "chunk_size=6", "controller.gains.k_theta={grid: [0.3, 1.0]}"])
-    (root / "kt" / "clx_experiment.json").write_text(json.dumps(dict(experiment="stack", variable="k_theta", label="tiny kt")))
+        "n_samples=3", "chunk_size=6", "controller.gains.k_theta={grid: [0.3, 1.0]}",
+        "report={experiment: stack, variable: k_theta, label: tiny kt}"])
     return root

@@ -15,6 +15,7 @@ import pydantic
 from pydantic import BaseModel
 
 from ._checks import check_semantics
+from ._config_files import resolve_extends, resolve_modules
 from .._errors import ConfigError, short_repr
 from .._yaml import read_yaml, read_yaml_file
 from ._schema import ExperimentConfig
@@ -112,17 +113,6 @@ def format_pydantic(err: pydantic.ValidationError) -> list[tuple[str, str]]:
     return unique
 
 
-USER_SECTIONS = ("system", "controller", "trajectory")  # the sections that may name a ``module:`` file
-
-
-def resolve_modules(raw: dict, base: pathlib.Path) -> None:
-    """Make every section's relative ``module:`` path absolute against ``base``, in place."""
-    for section in USER_SECTIONS:
-        if isinstance(raw.get(section), dict) and raw[section].get("module"):
-            module = pathlib.Path(str(raw[section]["module"])).expanduser()
-            raw[section]["module"] = str(module if module.is_absolute() else (base / module).resolve())
-
-
 def _put_objects(raw: dict, controller, trajectory, source) -> None:
     """A law / trajectory given as a Python object takes its section's ``name`` (its qualified
     name, unless the config names it) in place of a ``module`` or a built-in."""
@@ -143,7 +133,8 @@ def load_config(path_or_dict, overrides=(), *, base_dir=None, controller=None, t
     """Read (safe YAML loader), override (``"a.b=value"``), validate and check a config.
 
     ``path_or_dict``: a YAML file path, a mapping, or an ``ExperimentConfig`` (re-checked with the
-    overrides applied). Relative ``module`` paths (``system``, ``controller``, ``trajectory``) are
+    overrides applied). An ``extends:`` key is resolved first (``_config_files.resolve_extends``),
+    the overrides apply to the merged config. Relative ``module`` paths (``system``, ``controller``, ``trajectory``) are
     resolved against the config file's folder (``base_dir`` or the current directory for a
     mapping). ``controller`` / ``trajectory``: a class or factory (e.g. defined in a notebook cell)
     used in place of that section's ``module`` file or built-in name; it is checked like a file's.
@@ -165,6 +156,10 @@ def load_config(path_or_dict, overrides=(), *, base_dir=None, controller=None, t
         base = pathlib.Path(base_dir) if base_dir else p.resolve().parent
     if not isinstance(raw, dict):
         raise ConfigError([("", f"a config is a mapping of sections, got {type(raw).__name__}")], source)
+    if source is not None:  # extends: relative to the config's own file
+        raw = resolve_extends(raw, pathlib.Path(source).resolve().parent, str(pathlib.Path(source).resolve()))
+    else:
+        raw = resolve_extends(raw, base)
     try:
         raw = apply_overrides(raw, overrides)
     except ConfigError as err:

@@ -116,6 +116,8 @@ def build_manifest(plan, table, chunk_stats: list, session: dict | None) -> dict
         # the user's files that ran (path and sha256) or the Python objects given to clx.experiments.run
         user_code=user_code_record(cfg),
         facts=grid_point_facts(plan),
+        # the folder's role in the report (report:) or the user's own claim (claim:), as configured
+        **cfg.report_records(),
         # the rules that define the measured columns (clx/simulation/_decay.py, _lemma.py), printed by the report
         rules=dict(MEASUREMENT_RULES, lemma=LEMMA_RULE),
         git_commit=git_commit(),

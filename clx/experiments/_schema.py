@@ -52,6 +52,17 @@ Schema (defaults in brackets)::
                 drift_omega [0.1], num_tones [16]}   robustness inputs (``clx.PerturbationLevels``,
                 SPEC section 7); each level a sampled scalar (a number, a distribution or a grid,
                 not normal); absent: the exact loop. Waveforms drawn per sample from its key.
+    report:     null | {experiment: rates | baseline | semiglobal | stack | robustness,
+                 claim: thm1 | thm2 | thm3 | null, label: str | null, in_hypotheses: bool | null,
+                 variable: str | null}   the folder's role among the paper's experiments
+                 (``clx.report._roles``); absent: a user's folder, reported in a section of its own
+    claim:      null | {kind: exponential | asymptotic | ultimately_bounded | parameter_convergence,
+                 rate (exponential, 1/s), bound (ultimately_bounded, rad), statement: str}
+                 a user's own claim, judged by the report (``clx.report._verdicts_user``); not with ``report``
+    extends:    a config file (path relative to this one) whose keys this file's keys override
+                (``_extends.py``); the resolved config records the merged keys, never ``extends``
+
+``report``, ``claim`` and ``description`` do not change the results: they are outside the fingerprint.
 
 
 Sampled values: see ``sampled.py``. Sweeps: the grid is the outer product of all grid axes (in
@@ -76,6 +87,7 @@ from pydantic import AfterValidator, BeforeValidator, Field, PrivateAttr, model_
 from ._plant_params import nominal_value, split_system_params
 from ._registry import DEFAULT_TRAJECTORY, make_system
 from ..stacks._stack import Refresh, Stack
+from ._report_sections import ClaimSection, ReportSection
 from ._sampled import Sampled, plain_data
 from ._sections import (ControllerConfig, LinspaceTimes, OutputConfig, PerturbationConfig, SampleSizeRequest,
                        SamplingConfig, SolverConfig, StackConfig, Strict, SuccessConfig, SystemConfig, TrajectoryConfig,
@@ -118,6 +130,8 @@ class ExperimentConfig(Strict):
     # a resume imports only files inside it unless told otherwise).
     _config_dir: str | None = PrivateAttr(default=None)
     perturbation: PerturbationConfig | None = None
+    report: ReportSection | None = None
+    claim: ClaimSection | None = None
 
     @model_validator(mode="before")
     @classmethod
@@ -127,6 +141,14 @@ class ExperimentConfig(Strict):
             if request_problem(data["n_samples"]) is None:
                 data = {**data, "n_samples_request": dict(data["n_samples"])}
         return data
+
+    @model_validator(mode="after")
+    def _one_kind_of_claim(self):
+        if self.report is not None and self.claim is not None:
+            raise ValueError("both report: and claim: given: a folder placed among the paper's experiments (report:) is "
+                             "judged on the paper's claims, a user's own claim (claim:) is for a folder without a "
+                             "report: section; give one of them")
+        return self
 
     @model_validator(mode="after")
     def _request_matches(self):
@@ -210,6 +232,12 @@ class ExperimentConfig(Strict):
         return Stack(times=self.stack.time_values(), refresh=refresh, policy=self.stack.build_policy(),
                      capacity=self.stack.capacity)
 
+    def report_records(self) -> dict:
+        """``report`` and ``claim`` as recorded in a results folder's manifest (absent: None)."""
+        return {key: (None if getattr(self, key) is None else
+                      {k: v for k, v in getattr(self, key).model_dump().items() if v is not None and v != ""})
+                for key in ("report", "claim")}
+
     def fixed_gains(self) -> dict[str, np.ndarray]:
         return {k: v.params[0] for k, v in self.controller.gains.items() if v.kind == "fixed"}
 
@@ -235,6 +263,11 @@ class ExperimentConfig(Strict):
             d.pop("n_samples_request", None)
         if d.get("perturbation", 0) is None:
             d.pop("perturbation")  # no section: the exact loop, and the fingerprint of a config without it
+        for key, value in self.report_records().items():
+            if value is None:
+                d.pop(key, None)
+            else:
+                d[key] = value
         if import_user_code or not user_sections.is_user_controller(self):
             try:
                 d["controller"]["gains"] = {**_default_gains(self.controller_class()), **d["controller"]["gains"]}
@@ -248,7 +281,8 @@ class ExperimentConfig(Strict):
     def fingerprint(self, import_user_code: bool = True) -> str:
         """Hash of everything that determines the results (the resolved config; see ``to_dict``)."""
         d = self.to_dict(import_user_code)
-        d.pop("description", None)
+        for key in ("description", "report", "claim"):  # words about the results, not inputs of them
+            d.pop(key, None)
         d.pop("n_samples_request", None)  # the count it resolved to is n_samples
         d["output"].pop("plots", None)
         for key in ("lockstep", "dt0"):  # at their defaults: configs from before the options keep their hash

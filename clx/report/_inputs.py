@@ -5,14 +5,12 @@ A folder is read from ``summary.parquet``, ``timeseries.nc`` (and ``trajectories
 ``clx.controllers._conditions.run_facts``) and ``config.yaml`` as recorded text (names, the swept keys).
 No config is re-validated and no stack or gain condition is re-solved here.
 
-A folder's role comes from its ``clx_experiment.json`` (written by ``experiments/run_all.py``)::
-
-    {"experiment": "rates" | "baseline" | "semiglobal" | "stack" | "robustness",
-     "claim": "thm1" | "thm2" | "thm3" | null, "label": "...", "in_hypotheses": bool,
-     "variable": "placement" | "k_theta" | "refresh" | "radius" | null}
-
-or, without it, from the config's name (``thm*`` rates, ``baseline*``, ``exp-semiglobal*``,
-``exp-stack*``, ``exp-robust*``) and the theorem recorded in the facts.
+A folder's role is the config's ``report:`` section as the run recorded it (``manifest.json``'s
+``report``, the same as ``config.yaml``'s; values in ``clx.report._roles``). A folder without one is a
+*user's* folder (``experiment == "user"``), judged in its own section on the claim its config
+declares (``claim:``, recorded beside it) or its law's ``theorem``. A folder written before the
+section existed keeps the role in its ``clx_experiment.json`` side-car (written by older
+``experiments/run_all.py``): still read, for one release, with the same keys.
 
 Folders written before the run recorded its facts are refused (``MissingFactsError``) with the
 way to redo them: ``clx resume DIR`` re-merges the kept chunks (no simulation) and records the
@@ -32,8 +30,10 @@ from . import _verdicts as V
 from .._errors import FolderError
 from .._yaml import read_yaml_file
 from ..results._files import read_record, reading
+from ._roles import EXPERIMENTS
 
-SIDE_CAR = "clx_experiment.json"
+SIDE_CAR = "clx_experiment.json"  # read for one release: folders written before the report: section
+USER = "user"  # the experiment of a folder without a report: section
 
 
 class MissingFactsError(ValueError):
@@ -78,7 +78,13 @@ class Folder:
 
     @property
     def claim(self) -> str | None:
-        return self.meta.get("claim", self.theorem)
+        return self.meta.get("claim") or self.theorem
+
+    @property
+    def user_claim(self) -> dict | None:
+        """The user's own claim (the config's ``claim:`` section as recorded), or None."""
+        claim = self.manifest.get("claim", self.config.get("claim"))
+        return claim if isinstance(claim, dict) else None
 
     @property
     def label(self) -> str:
@@ -128,22 +134,18 @@ def user_law_label(manifest: dict) -> str | None:
     return f"user law: {name} from {pathlib.Path(module).name}" if module else f"user law: {name} defined in Python"
 
 
-def infer_meta(config: dict, theorem: str | None, path: pathlib.Path) -> dict:
-    """Role of a folder without a side-car file, from its config name and its recorded theorem."""
-    name = str(config.get("name", path.name)).lower().replace("_", "-")
-    if name.startswith("exp-semiglobal") or "semiglobal" in name:
-        exp = "semiglobal"
-    elif name.startswith("exp-stack") or name.startswith("stack"):
-        exp = "stack"
-    elif name.startswith("baseline"):
-        exp = "baseline"
-    elif name.startswith("exp-robust"):
-        exp = "robustness"
-    elif theorem is not None:
-        exp = "rates"
-    else:
-        exp = "baseline"
-    return dict(experiment=exp, claim=theorem, label=config.get("name", path.name), in_hypotheses=None, variable=None)
+def folder_role(path: pathlib.Path, config: dict, manifest: dict) -> dict:
+    """The folder's ``report:`` section as recorded (manifest, else config.yaml, else an older
+    folder's side-car), its ``None`` entries dropped; ``{experiment: "user", label: name}`` without one."""
+    role = manifest["report"] if "report" in manifest else config.get("report")
+    if role is None and (path / SIDE_CAR).exists():
+        role = read_record(path / SIDE_CAR)
+    if role is None:
+        return dict(experiment=USER, label=str(config.get("name", path.name)))
+    if not isinstance(role, dict) or role.get("experiment") not in (*EXPERIMENTS, USER):
+        raise FolderError([("report", f"{path}: the recorded report section {role!r} names no experiment of "
+                                      f"{', '.join(EXPERIMENTS)}; it is not what clx recorded")])
+    return {k: v for k, v in role.items() if v is not None}
 
 
 def find_folders(dirs) -> list[pathlib.Path]:
@@ -269,9 +271,7 @@ def load_folder(path) -> Folder:
     facts = read_facts(path, manifest)
     with reading(path, "manifest.json and config.yaml"):
         df = prepare(summary, config, facts)
-        meta = infer_meta(config, facts[0].get("theorem"), path)
-    if (path / SIDE_CAR).exists():
-        meta.update(read_record(path / SIDE_CAR))
+        meta = folder_role(path, config, manifest)
     with reading(path, "timeseries.nc"):
         ts = xr.load_dataset(path / "timeseries.nc", engine="h5netcdf") if (path / "timeseries.nc").exists() else None
     with reading(path, "trajectories.nc"):

@@ -1,5 +1,7 @@
 """``clx report DIR [DIR...]``: per claim of the paper, what it states, the criterion (fixed in
-``clx.report._verdicts`` before any run), the measured evidence and a ``Verdict:`` line.
+``clx.report._verdicts`` before any run), the measured evidence and a ``Verdict:`` line; per user's
+folder (no ``report:`` section in its config), its own claim judged the same way. Over users'
+folders only, no paper section is written.
 
 Each DIR is a results folder (it holds ``summary.parquet``) or a folder whose sub-folders are.
 The report reads the results store only (``clx.report._inputs``: the summary, the time series,
@@ -21,21 +23,27 @@ from ._inputs import MissingFactsError, load_folders
 from ._robustness import robustness, what_holds
 from ._stack_sections import stack
 from ._text import Writer
+from ._user_sections import user_claims, user_folders
 
 THEOREMS = ("thm1", "thm2", "thm3")
 
 
 def write_report(rep: Writer) -> pathlib.Path:
-    S.header(rep)
-    for key in THEOREMS:
-        S.theorem(rep, key)
-    stack(rep)
-    S.semiglobal(rep)
-    S.baselines(rep)
-    S.bound_check(rep)
-    robustness(rep)
-    what_holds(rep)
-    S.paper_flaws(rep)
+    """The paper's sections when a paper folder (one with a ``report:`` section) is among the
+    inputs, then one section per user's folder (``clx.report._user_sections``), then the summary."""
+    paper = len(user_folders(rep)) < len(rep.folders)
+    S.header(rep, paper)
+    if paper:
+        for key in THEOREMS:
+            S.theorem(rep, key)
+        stack(rep)
+        S.semiglobal(rep)
+        S.baselines(rep)
+        S.bound_check(rep)
+        robustness(rep)
+        what_holds(rep)
+        S.paper_flaws(rep)
+    user_claims(rep)
     S.summary(rep)
     rep.out.write_text("\n".join(rep.lines) + "\n")
     return rep.out
@@ -59,7 +67,8 @@ def report(dirs, out=None) -> pathlib.Path:
 @click.option("--out", type=click.Path(dir_okay=False), default=None,
               help="report file (default DIR/report.md of the first DIR); figures go to figures/ beside it")
 def report_command(dirs, out):
-    """Verdicts on the paper's claims from results folders DIRS (each a results folder or a parent of some)."""
+    """Verdicts on the paper's claims and on users' own claims from results folders DIRS (each a results
+    folder or a parent of some)."""
     try:
         path = report(dirs, out)
     except (FileNotFoundError, MissingFactsError, ConfigError) as err:

@@ -39,8 +39,8 @@ from ._text import (
 from ..stats._confidence import binomial_ci, smallest_clearing_batch
 
 
-def header(rep: Writer):
-    rep.w("# clx: verdicts on the paper's claims", "")
+def header(rep: Writer, paper: bool = True):
+    rep.w("# clx: verdicts on the paper's claims" if paper else "# clx: verdicts on users' own claims", "")
     rep.w(f"Generated {datetime.datetime.now().astimezone().isoformat(timespec='seconds')} by `clx report` "
           f"from {len(rep.folders)} results folders. Every criterion below is fixed in `clx/report/_verdicts*.py` "
           "before the runs it judges (some cite a pilot measurement that motivated them, and say so); the "
@@ -95,8 +95,12 @@ def user_laws(rep: Writer):
         if not f.controller.startswith("user law: "):
             continue
         claim = f.theorem
-        how = (f"judged against its own `theorem = {claim!r}`" if claim is not None else
-               "declares no theorem (`theorem = None`): reported with the baselines, without a theorem verdict")
+        if f.experiment == "user":
+            how = "a user's folder (no `report:` section): in its own section, on its own claim"
+        elif claim is not None:
+            how = f"judged against its own `theorem = {claim!r}`"
+        else:
+            how = f"declares no theorem (`theorem = None`): reported in the paper's `{f.experiment}` section"
         lines.append(f"- `{f.label}` ({f.controller}): {how}.")
     if lines:
         rep.w("User laws (written against `clx.controllers.AbstractController`, loaded from the user's code):", "",
