@@ -201,9 +201,12 @@ def test_the_report_labels_the_user_law(sigma_grid):
     assert r.exit_code == 0, r.output
     text = (out / "report.md").read_text()
     assert "user law: SigmaMod from sigma_mod.py" in text
-    # theorem = None: a baseline row, no verdict on a theorem drawn from this folder
-    assert "| user-configs | user law: SigmaMod from sigma_mod.py | fixed |" in text
-    assert "(user law: SigmaMod from sigma_mod.py): declares no theorem" in text
+    # no report: section: a user's folder, in a section of its own; theorem = None and no claim:
+    # measured, no verdict; and no empty paper verdicts beside it
+    assert "(user law: SigmaMod from sigma_mod.py): a user's folder" in text
+    own = text[text.index("### `user-configs`"):]
+    assert "user law: SigmaMod from sigma_mod.py, " in own and "None declared" in own
+    assert "## Theorem" not in text and "no results folder" not in text and "Verdict: " not in text
 
 
 @pytest.mark.slow
