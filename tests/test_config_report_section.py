@@ -121,3 +121,18 @@ def test_a_recorded_role_that_clx_did_not_write_is_refused(tiny, tmp_path):
     (bad / "manifest.json").write_text(json.dumps(manifest))
     with pytest.raises(FolderError, match="names no experiment"):
         load_folder(bad)
+
+
+def test_a_section_added_to_a_finished_folder_is_recorded_by_a_resume_that_computes_nothing(tiny, tmp_path):
+    from clx.experiments import resume
+
+    folder = tmp_path / "thm1"
+    shutil.copytree(tiny / "thm1", folder)
+    config = yaml.safe_load((folder / "config.yaml").read_text())
+    config["report"] = {"experiment": "baseline", "label": "relabelled"}
+    (folder / "config.yaml").write_text(yaml.safe_dump(config, sort_keys=False))
+    chunks = {p.name: p.read_bytes() for p in (folder / "chunks").iterdir()}
+    resume(folder, progress=False)
+    assert json.loads((folder / "manifest.json").read_text())["report"] == config["report"]
+    assert {p.name: p.read_bytes() for p in (folder / "chunks").iterdir()} == chunks  # nothing recomputed
+    assert (load_folder(folder).experiment, load_folder(folder).label) == ("baseline", "relabelled")

@@ -109,8 +109,8 @@ def test_the_folder_records_the_resolved_config_and_a_changed_parent_is_a_change
     assert "holds results of another experiment" in str(info.value) and "t1" in dict(info.value.problems)
 
 
-LAW_CONFIGS = {"fsfb": "thm1_fsfb.yaml", "ofb_gradient": "thm2_ofb_gradient.yaml", "ofb_composite": "thm3_ofb_composite.yaml",
-               "no_cl": "baseline_no_cl.yaml", "icl": "baseline_icl.yaml"}
+LAW_CONFIGS = {"fsfb": "thm1_fsfb.yaml", "ofb_gradient": "thm2_ofb_gradient.yaml",
+               "ofb_composite": "thm3_ofb_composite.yaml", "no_cl": "baseline_no_cl.yaml", "icl": "baseline_icl.yaml"}
 LEVELS = {"noise": "noise_rms", "disturbance": "disturbance_max", "coulomb": "coulomb", "drift": "drift"}
 
 

@@ -134,9 +134,9 @@ def load_config(path_or_dict, overrides=(), *, base_dir=None, controller=None, t
 
     ``path_or_dict``: a YAML file path, a mapping, or an ``ExperimentConfig`` (re-checked with the
     overrides applied). An ``extends:`` key is resolved first (``_config_files.resolve_extends``),
-    the overrides apply to the merged config. Relative ``module`` paths (``system``, ``controller``, ``trajectory``) are
-    resolved against the config file's folder (``base_dir`` or the current directory for a
-    mapping). ``controller`` / ``trajectory``: a class or factory (e.g. defined in a notebook cell)
+    the overrides apply to the merged config. Relative ``module`` paths (``system``,
+    ``controller``, ``trajectory``) are resolved against the config file's folder (``base_dir``
+    or the current directory for a mapping). ``controller`` / ``trajectory``: a class or factory (e.g. defined in a notebook cell)
     used in place of that section's ``module`` file or built-in name; it is checked like a file's.
     Raises ``ConfigError``.
     """

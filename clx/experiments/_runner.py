@@ -32,6 +32,7 @@ from ._recorded import check_resumable
 from ._sampling import Plan, make_plan
 from ._schema import ExperimentConfig
 from .._errors import ConfigError, FolderError
+from ..results._files import read_record
 from ..results._store import (chunk_path, discard_chunk, done_chunks, merge_is_current, now, pending_chunks,
                               prepare_folder, remove_stale_temporaries, verify_chunk, write_chunk, write_session)
 
@@ -275,6 +276,16 @@ def run_experiment(config_or_path, out=None, *, overrides=(), progress=True, pro
     return out
 
 
+def roles_recorded(out: pathlib.Path, config: ExperimentConfig) -> bool:
+    """The manifest records the config's ``report:`` and ``claim:`` as they are now (else a merge,
+    which computes nothing, records them: e.g. a section added to a finished folder's config.yaml)."""
+    try:
+        manifest = read_record(pathlib.Path(out) / "manifest.json")
+    except (OSError, ValueError):
+        return False
+    return all(manifest.get(key) == value for key, value in config.report_records().items())
+
+
 def _run_locked(plan, say, tell, process_index, process_count, executor, isolate, chunk_timeout, stall_timeout,
                 progress) -> None:
     config, out = plan.config, plan.out
@@ -291,7 +302,8 @@ def _run_locked(plan, say, tell, process_index, process_count, executor, isolate
                    samples_computed=0, chunks_computed=0, chunks_resumed=n_mine - len(todo), restarts=0)
     start_done = set(mine_done)
     outputs = ("plots/rates.png",) if config.output.plots else ()
-    if not todo and len(verified) == plan.n_chunks and merge_is_current(out, plan.n_chunks, outputs):
+    if (not todo and len(verified) == plan.n_chunks and merge_is_current(out, plan.n_chunks, outputs)
+            and roles_recorded(out, config)):
         tell(f"clx: nothing to compute: all {plan.n_chunks} chunks are done and merged in {out}")
         return
 

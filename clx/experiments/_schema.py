@@ -145,9 +145,9 @@ class ExperimentConfig(Strict):
     @model_validator(mode="after")
     def _one_kind_of_claim(self):
         if self.report is not None and self.claim is not None:
-            raise ValueError("both report: and claim: given: a folder placed among the paper's experiments (report:) is "
-                             "judged on the paper's claims, a user's own claim (claim:) is for a folder without a "
-                             "report: section; give one of them")
+            raise ValueError("both report: and claim: given: a folder placed among the paper's experiments "
+                             "(report:) is judged on the paper's claims, a user's own claim (claim:) is for a folder "
+                             "without a report: section; give one of them")
         return self
 
     @model_validator(mode="after")

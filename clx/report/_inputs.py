@@ -142,7 +142,7 @@ def folder_role(path: pathlib.Path, config: dict, manifest: dict) -> dict:
         role = read_record(path / SIDE_CAR)
     if role is None:
         return dict(experiment=USER, label=str(config.get("name", path.name)))
-    if not isinstance(role, dict) or role.get("experiment") not in (*EXPERIMENTS, USER):
+    if not isinstance(role, dict) or role.get("experiment") not in EXPERIMENTS:
         raise FolderError([("report", f"{path}: the recorded report section {role!r} names no experiment of "
                                       f"{', '.join(EXPERIMENTS)}; it is not what clx recorded")])
     return {k: v for k, v in role.items() if v is not None}

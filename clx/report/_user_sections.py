@@ -63,8 +63,8 @@ def user_claims(rep: Writer) -> None:
           f"paper's verdicts' (`HOLD_FRACTION = {V.HOLD_FRACTION}`, `FAIL_FRACTION = {V.FAIL_FRACTION}`, "
           f"{V.CONFIDENCE_TEXT} Clopper-Pearson bounds).", "")
     for i, f in enumerate(folders):
-        rep.w(f"### `{f.label}`", "", f"Folder `{rep.rel(f.path)}`: {f.controller}, {len(f.df)} runs, t1 = {fmt(f.t1)} s.",
-              "")
+        where = f"Folder `{rep.rel(f.path)}`: {f.controller}, {len(f.df)} runs, t1 = {fmt(f.t1)} s."
+        rep.w(f"### `{f.label}`", "", where, "")
         if f.user_claim is not None:
             _own_claim(rep, f, f.user_claim)
         elif f.theorem in CLAIMS:

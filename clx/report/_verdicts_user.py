@@ -104,8 +104,8 @@ def user_claim_verdict(df: pd.DataFrame, claim: dict, label: str, stalled=None) 
         return V.Verdict(label, V.FAILS, V.evidence(ci_contra, "contradict the claim")
                          + f": lower bound >= {V.FAIL_FRACTION:g}", text, nums)
     if V.clears(ci_meets, V.HOLD_FRACTION):
-        return V.Verdict(label, V.HOLDS, V.evidence(ci_meets, "meet the claim") + f": lower bound >= {V.HOLD_FRACTION:g}",
-                         text, nums)
+        why = V.evidence(ci_meets, "meet the claim") + f": lower bound >= {V.HOLD_FRACTION:g}"
+        return V.Verdict(label, V.HOLDS, why, text, nums)
     return V.Verdict(label, V.INCONCLUSIVE, V.evidence(ci_meets, "meet the claim") + f": lower bound < "
                      f"{V.HOLD_FRACTION:g}; " + V.evidence(ci_contra, "contradict it") + f": lower bound < "
                      f"{V.FAIL_FRACTION:g}", text, nums)
