@@ -9,7 +9,7 @@ from ._closed_loop import (
     desired as desired,
     measure as measure,
 )
-from ._lyapunov import LYAPUNOV_RULE as LYAPUNOV_RULE, lyapunov_metrics as lyapunov_metrics
+from ._lyapunov import LYAPUNOV_RULE as LYAPUNOV_RULE, lyapunov_metrics as lyapunov_metrics, lyapunov_names as lyapunov_names
 from ._decay import (
     MEASUREMENT_RULES as MEASUREMENT_RULES,
     decay_fit as decay_fit,
