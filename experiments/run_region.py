@@ -5,10 +5,11 @@ then the section and figure from the recorded folders (public API only).
 
 Writes OUT/<config name>/ (search.json, probes.csv, runs.parquet) per config, and OUT/REGION.md with
 OUT/radius.png: R* per gain with its bracket, the theorem's radius, the verdict per law. A folder
-that already holds search.json is read, not searched again (delete it to rerun).
+that already holds a complete search.json is read, not searched again (delete it to rerun).
 """
 
 import pathlib
+import json
 import sys
 import time
 
@@ -24,7 +25,8 @@ def main(out="experiments/results/region"):
     folders = []
     for name in CONFIGS:
         folder = out / name
-        if not (folder / "search.json").exists():
+        done = folder / "search.json"
+        if not (done.exists() and json.loads(done.read_text()).get("complete", True)):  # an interrupted search reruns
             t0 = time.perf_counter()
             ex.radius_search(root / "configs" / f"{name}.yaml", folder)
             print(f"{name}: {time.perf_counter() - t0:.0f} s", flush=True)

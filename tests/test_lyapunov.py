@@ -110,3 +110,18 @@ def test_the_report_counts_violations_over_runs_with_a_bound_and_names_the_break
     text = "\n".join(rep.lines)
     assert "## Lyapunov evidence" in text and "RULE" in text and "| inside (kn01)/(kn02) | 5 | 2 (40.0 %" in text
     assert (tmp_path / "figures" / "lyapunov_conditions.png").exists()
+
+
+@pytest.mark.parametrize("config, overrides, message", [
+    ("thm2_ofb_gradient.yaml", [], "controller 'ofb_gradient' names no Lyapunov function"),
+    ("thm1_fsfb.yaml", ["perturbation={noise_rms: 0.01}"], "needs the exact loop"),
+])
+def test_lyapunov_output_is_refused_where_the_terms_would_not_be_the_proofs(config, overrides, message):
+    from clx.experiments import ConfigError, load_config
+    from tiny_results import ROOT
+
+    with pytest.raises(ConfigError, match="output.lyapunov") as err:
+        load_config(ROOT / "configs" / config, ["output.lyapunov=true", *overrides])
+    assert message in str(err.value)
+    load_config(ROOT / "configs" / config, overrides)  # the same config without it is accepted
+    load_config(ROOT / "configs" / "thm1_fsfb.yaml", ["output.lyapunov=true", "perturbation={noise_rms: 0.0}"])

@@ -66,15 +66,36 @@ def test_runs_not_attracted_are_told_apart():
 
 
 def test_edges_made_only_of_late_or_out_of_steps_runs_decide_nothing():
-    """The same growing brackets hold when a miss diverged or stalled, and are inconclusive when every miss
-    was still converging at t1 or stopped by the step limit (the experiment's edge, not the region's)."""
-    growing = _points([(0.5, 0.6), (1.0, 1.2), (2.1, 2.3)])
+    """The same brackets decide when each finite edge has a run that diverged or stalled, and are
+    inconclusive when at one gain's edge every miss was still converging at t1 or stopped by the step
+    limit (the experiment's edge, not the region's), or when the search did not finish."""
     lost = dict(failed=1, diverged=1, max_steps=0, late=5, stalled=0)
-    assert radius_verdict(growing, kinds=lost).verdict == HOLDS
-    assert radius_verdict(growing, kinds=dict(lost, diverged=0, stalled=2)).verdict == HOLDS
     horizon = dict(failed=3, diverged=0, max_steps=3, late=6, stalled=0)
-    v = radius_verdict(growing, kinds=horizon)
-    assert v.verdict == INCONCLUSIVE and "not losses of attraction" in v.reason and "6 were still converging" in v.reason
+
+    def with_kinds(points, kinds):
+        return [dict(p, edge_kinds=k) for p, k in zip(points, kinds)]
+
+    growing = _points([(0.5, 0.6), (1.0, 1.2), (2.1, 2.3)])
+    assert radius_verdict(with_kinds(growing, [lost] * 3)).verdict == HOLDS
+    assert radius_verdict(with_kinds(growing, [dict(lost, diverged=0, stalled=2)] * 3)).verdict == HOLDS
+    v = radius_verdict(with_kinds(growing, [lost, horizon, lost]))
+    assert v.verdict == INCONCLUSIVE and "edges at 10.0 are not losses" in v.reason and "6 were still converging" in v.reason
     saturating = _points([(1.0, 1.2), (2.1, 2.3), (2.1, 2.3)])
-    assert radius_verdict(saturating, kinds=lost).verdict == FAILS
-    assert radius_verdict(saturating, kinds=horizon).verdict == INCONCLUSIVE
+    assert radius_verdict(with_kinds(saturating, [lost] * 3)).verdict == FAILS
+    assert radius_verdict(with_kinds(saturating, [lost, lost, horizon])).verdict == INCONCLUSIVE
+    unfinished = [dict(p, complete=False) for p in with_kinds(growing, [lost] * 3)]
+    assert radius_verdict(unfinished).verdict == INCONCLUSIVE
+
+
+def test_edge_kinds_read_the_edge_probe_of_its_own_grid_point():
+    import pandas as pd
+
+    from clx.report._radius import edge_kinds
+
+    runs = pd.DataFrame(dict(grid_point=[0, 0, 0, 1, 1], radius=[2.0, 4.0, 4.0, 4.0, 4.0],
+                             attracted=[False, True, False, False, False], status=["diverged", "ok", "ok", "ok", "ok"],
+                             e_final=[np.nan, 1e-3, 0.01, 0.4, 0.01]))
+    point = dict(grid_point=0, lo=2.0, hi=4.0, censored=False)
+    assert edge_kinds(runs, point, 0.05) == dict(failed=0, diverged=0, max_steps=0, late=1, stalled=0)
+    assert edge_kinds(runs, dict(point, grid_point=1), 0.05)["stalled"] == 1
+    assert edge_kinds(runs, dict(point, hi=None, censored=True), 0.05) is None

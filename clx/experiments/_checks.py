@@ -207,9 +207,35 @@ def check_semantics(config: ExperimentConfig) -> list[tuple[str, str]]:
     problems += _step_grid_problems(config)
 
     # --- output
+    problems += _lyapunov_problems(config)
     lo, hi = config.output.hist_range
     if not lo < hi:
         problems.append(("output.hist_range", f"impossible range [{lo}, {hi}]: need low < high (log10 units)"))
+    return problems
+
+
+# the levels that move the loop away from the exact one (the cutoffs and frequencies only shape them)
+_PERTURBING = ("noise_rms", "disturbance_max", "coulomb", "drift")
+
+
+def _lyapunov_problems(config: ExperimentConfig) -> list[tuple[str, str]]:
+    """``output.lyapunov`` needs a law that names its Lyapunov function, and the exact loop: the terms
+    of dV/dt are those of the proof, which has no noise, disturbance, friction beyond the model or drift."""
+    if not config.output.lyapunov:
+        return []
+    from ..controllers._controller import AbstractController
+
+    problems = []
+    cc = config.controller
+    if cc.module is None and cc.name in CONTROLLERS:
+        cls = CONTROLLERS[cc.name]
+        if getattr(cls, "lyapunov", None) is AbstractController.lyapunov:
+            named = sorted(k for k, c in CONTROLLERS.items() if getattr(c, "lyapunov", None) is not AbstractController.lyapunov)
+            problems.append(("output.lyapunov", f"controller {cc.name!r} names no Lyapunov function (the optional "
+                                                f"`lyapunov` member); laws that do: {', '.join(named)}"))
+    if config.perturbation is not None and any(can_be_nonzero(getattr(config.perturbation, k)) for k in _PERTURBING):
+        problems.append(("output.lyapunov", "needs the exact loop: the terms of dV/dt are the proof's, which has no "
+                                            "noise, disturbance, unmodelled friction or drift (set those levels to 0)"))
     return problems
 
 
@@ -225,6 +251,9 @@ def search_problems(config: ExperimentConfig) -> list[tuple[str, str]]:
         problems.append(("sampling.shell", "required by search: the probes set |e(0)| on shells (give e0: any radius)"))
     elif config.sampling.shell.e0.is_grid:
         problems.append(("sampling.shell.e0", "must not be a grid with search: the search chooses the radii"))
+    axes = [path for path, _ in config.grid_axes()]
+    if len(axes) > 1:
+        problems.append((axes[1], f"search sweeps one gain: the grid has {len(axes)} axes ({', '.join(axes)})"))
     if sc.criterion == "attracted" and config.success.attraction is None:
         problems.append(("success.attraction", "required by search.criterion attracted: give {ball: ...}"))
     try:

@@ -34,9 +34,9 @@ RADIUS_CRITERION = (
     "fraction clears the threshold) gives `R*` in a bracket `[lo, hi]`. **holds** (R* grows): every "
     "step up in gain gives `lo(next) > hi(previous)` (non-overlapping brackets). **fails** (R* "
     "saturates): the two largest gains' brackets overlap or fall, with an edge seen at the largest "
-    "gain. Otherwise **inconclusive**, and always when no run that missed diverged or stalled outside the ball "
-    "(runs still converging at t1, or stopped by the solver's step limit, set an edge of the experiment, not of "
-    "the region).")
+    "gain. Otherwise **inconclusive**, and always when at some gain's edge probe no run that missed diverged or "
+    "stalled outside the ball (runs still converging at t1, or stopped by the solver's step limit, set an edge of "
+    "the experiment, not of the region), or when the search did not finish.")
 
 
 def _hi(p) -> float:
@@ -58,10 +58,11 @@ def attraction_lost(kinds: dict[str, int] | None) -> bool:
     return kinds is None or kinds.get("diverged", 0) + kinds.get("stalled", 0) > 0
 
 
-def radius_verdict(points: list[dict], claim: str = "semiglobal_radius", kinds: dict[str, int] | None = None) -> Verdict:
-    """The verdict on ``points`` (``{gain, lo, hi, censored}`` per gain; ``hi`` None when censored);
-    ``kinds``: ``failure_kinds`` of the probes' runs. Edges made only of late or out-of-steps runs
-    decide nothing (``attraction_lost``): the verdict is then inconclusive, whatever the brackets."""
+def radius_verdict(points: list[dict], claim: str = "semiglobal_radius") -> Verdict:
+    """The verdict on ``points`` (``{gain, lo, hi, censored}`` per gain; ``hi`` None when censored;
+    optionally ``edge_kinds``: ``failure_kinds`` of the runs at the gain's edge probe ``hi``). An edge
+    made only of late or out-of-steps runs decides nothing (``attraction_lost``): the verdict is then
+    inconclusive, whatever the brackets."""
     pts = sorted((p for p in points if p.get("gain") is not None), key=lambda p: float(np.max(p["gain"])))
     nums = dict(radius={str(p["gain"]): [float(p["lo"]), None if p.get("hi") is None else float(p["hi"])]
                         for p in pts})
@@ -72,11 +73,16 @@ def radius_verdict(points: list[dict], claim: str = "semiglobal_radius", kinds: 
         return f"{p['gain']}: [{float(p['lo']):.3g}, {'inf' if p.get('hi') is None else format(float(p['hi']), '.3g')}]"
 
     series = "; ".join(text(p) for p in pts)
-    if not attraction_lost(kinds) and not all(p["censored"] for p in pts):
-        return Verdict(claim, INCONCLUSIVE, f"the edges are not losses of attraction: of the runs that missed, "
-                       f"{kinds.get('late', 0)} were still converging at t1 and {kinds.get('max_steps', 0)} hit the "
-                       f"solver's step limit, none diverged or stalled (a longer t1 or another solver moves these "
-                       f"edges; {series})", RADIUS_CRITERION, nums)
+    if any(not p.get("complete", True) for p in pts):
+        return Verdict(claim, INCONCLUSIVE, f"the search did not finish every gain ({series})", RADIUS_CRITERION, nums)
+    unlost = [p for p in pts if not p["censored"] and not attraction_lost(p.get("edge_kinds"))]
+    if unlost:
+        late = sum(p["edge_kinds"].get("late", 0) for p in unlost)
+        steps = sum(p["edge_kinds"].get("max_steps", 0) for p in unlost)
+        return Verdict(claim, INCONCLUSIVE, f"the edges at {', '.join(str(p['gain']) for p in unlost)} are not losses "
+                       f"of attraction: of the runs that missed there, {late} were still converging at t1 and {steps} "
+                       f"hit the solver's step limit, none diverged or stalled (a longer t1 or another solver moves "
+                       f"these edges; {series})", RADIUS_CRITERION, nums)
     steps = [_above(b, a) for a, b in zip(pts[:-1], pts[1:])]
     if all(steps):
         return Verdict(claim, HOLDS, f"R* grows with non-overlapping brackets at every step ({series})",
@@ -89,12 +95,21 @@ def radius_verdict(points: list[dict], claim: str = "semiglobal_radius", kinds: 
     return Verdict(claim, INCONCLUSIVE, f"{why} ({series})", RADIUS_CRITERION, nums)
 
 
-def failure_kinds(runs) -> dict[str, int]:
+def edge_kinds(runs, point: dict, ball: float, criterion: str = "attracted") -> dict[str, int] | None:
+    """``failure_kinds`` of the runs of ``point``'s grid point at its edge probe (``radius == hi``);
+    ``None`` for a censored point (no edge)."""
+    if point.get("hi") is None:
+        return None
+    at = runs[(runs["grid_point"] == point["grid_point"]) & (runs["radius"] == float(point["hi"]))]
+    return failure_kinds(at.assign(ball=ball), criterion)
+
+
+def failure_kinds(runs, criterion: str = "attracted") -> dict[str, int]:
     """The runs that were not attracted, by kind: ``failed`` (status not ok: diverged, out of steps),
     ``late`` (ok and ``|e(t1)| <= ball``: converging, but not inside the ball from ``settle_time`` on)
     and ``stalled`` (ok, still outside the ball at ``t1``). ``late`` marks an edge set by the time
     budget ``t1``, not a loss of attraction."""
-    bad = runs[~runs["attracted"].astype(bool)]
+    bad = runs[~runs[criterion].astype(bool)]
     status = bad["status"].astype(str)
     ok = status == "ok"
     return dict(failed=int((~ok).sum()), diverged=int((status == "diverged").sum()),
@@ -147,12 +162,16 @@ def radius_section(folders, figure_path: pathlib.Path | None = None) -> str:
     lines = ["## The semi-global region measured to its edge", "", RADIUS_CRITERION, ""]
     for doc in docs:
         kinds = None
+        points = [dict(p, complete=doc.get("complete", True)) for p in doc["points"]]
         runs_file = pathlib.Path(doc["folder"]) / "runs.parquet"
         if runs_file.exists() and doc.get("ball") is not None:
             import pandas as pd
 
-            kinds = failure_kinds(pd.read_parquet(runs_file).assign(ball=doc["ball"]))
-        v = radius_verdict(doc["points"], kinds=kinds)
+            runs = pd.read_parquet(runs_file)
+            criterion = doc.get("criterion", "attracted")
+            kinds = failure_kinds(runs.assign(ball=doc["ball"]), criterion)
+            points = [dict(p, edge_kinds=edge_kinds(runs, p, doc["ball"], criterion)) for p in points]
+        v = radius_verdict(points)
         limit = doc.get("torque_limit")
         lines += [f"### {doc['name']} ({doc['theorem']}, gain {doc['gain_name']})", "",
                   f"Criterion `{doc['criterion']}` (ball {doc.get('ball')} rad from t = {doc.get('settle_time')} s of "

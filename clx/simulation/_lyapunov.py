@@ -50,10 +50,12 @@ def lyapunov_series(controller, system, trajectory, sol, entry_times) -> tuple |
     return jax.vmap(one)(sol.ts, sol.state, sol.tau)
 
 
-def vdot_bound_violation(ts, vdot, bound, t_from) -> Scalar:
-    """First saved ``t >= t_from`` with ``dV/dt > bound`` (beyond ``VDOT_SLACK`` of the terms'
-    scale); NaN: never, or no bound (``bound`` NaN)."""
-    slack = VDOT_SLACK * jnp.maximum(jnp.abs(vdot), jnp.abs(bound))
+def vdot_bound_violation(ts, vdot, bound, t_from, scale=None) -> Scalar:
+    """First saved ``t >= t_from`` with ``dV/dt > bound`` beyond ``VDOT_SLACK`` of ``scale`` (the sum
+    of the terms' magnitudes, whose rounding the sum carries; default ``|dV/dt|``) or of ``|bound|``;
+    NaN: never, or no bound (``bound`` NaN)."""
+    scale = jnp.abs(vdot) if scale is None else scale
+    slack = VDOT_SLACK * jnp.maximum(scale, jnp.abs(bound))
     violated = (ts >= t_from) & jnp.isfinite(bound) & ((vdot > bound + slack) | ~jnp.isfinite(vdot))
     return jnp.where(jnp.any(violated), ts[jnp.argmax(violated)], jnp.nan)
 
@@ -61,7 +63,7 @@ def vdot_bound_violation(ts, vdot, bound, t_from) -> Scalar:
 def lyapunov_metrics(controller, system, trajectory, sol, entry_times) -> tuple[dict, Array | None]:
     """The per-sample columns ``vdot_bound_violated_at`` (``vdot_bound_violation`` from the last
     recorded instant, with the proof's bound, e.g. ``-gamma |y|^2``) and ``vdot_breaking_term`` (index,
-    in the law's term order, of the largest term at that time; -1: none), and the ``(T, K)``
+    in the law's term order (sorted by name, as pytrees order a dict), of the largest term at that time; -1: none), and the ``(T, K)``
     series ``[V, dV/dt, bound, terms...]`` for the kept trajectories (``None``: the law
     names no Lyapunov function, then the columns are NaN / -1)."""
     series = lyapunov_series(controller, system, trajectory, sol, entry_times)
@@ -72,7 +74,7 @@ def lyapunov_metrics(controller, system, trajectory, sol, entry_times) -> tuple[
     vdot = jnp.sum(stacked, axis=-1)
     recorded_times = jnp.where(sol.stack_recorded, entry_times, -jnp.inf)
     t_from = jnp.max(recorded_times)
-    at = vdot_bound_violation(sol.ts, vdot, bound, t_from)
+    at = vdot_bound_violation(sol.ts, vdot, bound, t_from, scale=jnp.sum(jnp.abs(stacked), axis=-1))
     row = jnp.argmax(sol.ts >= jnp.nan_to_num(at, nan=jnp.inf))
     breaking = jnp.where(jnp.isfinite(at), jnp.argmax(stacked[row]), -1)
     failed = sol.status != 0
