@@ -4,6 +4,7 @@ another search; behind ``slow``: the score's gradient through ``simulate`` again
 differences, and a replayed counterexample's exact score bit for bit."""
 
 import json
+import pathlib
 
 import jax
 import jax.numpy as jnp
@@ -234,3 +235,16 @@ def test_replayed_counterexample_gives_the_same_exact_score(tmp_path):
     mtime = (out / "falsify.json").stat().st_mtime_ns
     ex.falsify(falsify_config(), tmp_path / "f", method="random", budget=2, batch=2, compare_random=False)
     assert (out / "falsify.json").stat().st_mtime_ns == mtime
+
+
+def test_a_shelled_config_holds_its_radii_and_theta():
+    """With sampling.shell the host places q0 and theta_hat0 from the radii and theta: the search
+    would move neither, so both are held, never searched (here nothing is left to search)."""
+    from clx.experiments._falsify import search_layout
+    from clx.experiments._loading import load_config
+    from clx.experiments._sampling import make_plan
+
+    root = pathlib.Path(__file__).resolve().parents[1]
+    plan = make_plan(load_config(root / "configs" / "region_ofb_gradient.yaml", ["n_samples=72", "chunk_size=72"]), "/tmp/unused")
+    with pytest.raises(ValueError, match="the search space is empty"):  # theta, its only box, is held
+        search_layout(plan)

@@ -7,8 +7,9 @@ The search space: every input drawn from a bounded distribution, entry by entry:
 ``log_uniform`` over ``[low, high]``, ``relative_uniform`` over ``nominal (1 -+ r)`` (``q0`` inside
 the claim's region, ``theta`` within its box, gains and trajectory parameters and perturbation
 levels within theirs). Everything else is held at sample 0's value (fixed values, the first grid
-point, unbounded distributions, drawn plant-factory arguments, the perturbation waveforms' key),
-and listed as held in ``falsify.json``. A sample's ``m1, m2`` (Property 1, computed on the host)
+point, unbounded distributions, drawn plant-factory arguments, the perturbation waveforms' key, and
+with ``sampling.shell`` the shell radii and ``theta``, from which the host places ``q0`` and
+``theta_hat0``), and listed as held in ``falsify.json``. A sample's ``m1, m2`` (Property 1, computed on the host)
 follow its ``theta`` but are not differentiated: the gradient holds ``kappa``'s dependence on
 ``theta`` fixed.
 
@@ -54,8 +55,10 @@ def search_layout(plan: Plan) -> tuple[SearchSpace, list, list]:
     ``[(input name, entry shape, offset)]`` of a point, and the names of the inputs held."""
     names, low, high, layout, held = [], [], [], [], []
     offset = 0
+    # shells place q0 and theta_hat0 on the host from the radii and theta: radii and theta are held
+    shelled = plan.config.sampling.shell is not None
     for name, (s, shape, _) in plan.inputs_spec.items():
-        if s.kind not in _BOXED or name.startswith("system."):
+        if s.kind not in _BOXED or name.startswith(("system.", "shell.")) or (shelled and name == "theta"):
             if s.is_random or s.is_grid:
                 held.append(name)
             continue
