@@ -99,3 +99,17 @@ def test_edge_kinds_read_the_edge_probe_of_its_own_grid_point():
     assert edge_kinds(runs, point, 0.05) == dict(failed=0, diverged=0, max_steps=0, late=1, stalled=0)
     assert edge_kinds(runs, dict(point, grid_point=1), 0.05)["stalled"] == 1
     assert edge_kinds(runs, dict(point, hi=None, censored=True), 0.05) is None
+
+
+def test_a_report_over_search_folders_alone_gives_their_section(tmp_path):
+    import pathlib
+    import shutil
+
+    from clx.report._report import report
+
+    shipped = pathlib.Path(__file__).resolve().parents[1] / "experiments" / "results" / "region" / "region_ofb_gradient"
+    shutil.copytree(shipped, tmp_path / "search")
+    text = report([tmp_path / "search"], out=tmp_path / "report.md").read_text()
+    assert "### region-ofb-gradient" in text and "Verdict: inconclusive" in text
+    with pytest.raises(FileNotFoundError, match="no results folder"):
+        report([tmp_path / "figures"], out=tmp_path / "again.md")  # a folder with neither results nor a search

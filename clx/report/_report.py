@@ -68,18 +68,25 @@ def find_searches(dirs) -> list[pathlib.Path]:
 
 
 def report(dirs, out=None) -> pathlib.Path:
-    """Write the verdict report over the results folders in ``dirs``; return its path. Raises
-    ``FileNotFoundError`` when there is no results folder, ``MissingFactsError`` for a folder
+    """Write the verdict report over the results folders in ``dirs`` (and the ``clx search`` /
+    ``clx falsify`` folders among them); return its path. Raises ``FileNotFoundError`` when there is
+    neither a results folder nor a search, ``MissingFactsError`` for a folder
     written before the run recorded its facts."""
     dirs = [pathlib.Path(d) for d in dirs]
     if not dirs:
         raise ValueError("give at least one results folder")
-    folders = load_folders(dirs)
+    falsifications, searches = find_falsifications(dirs), find_searches(dirs)
+    try:
+        folders = load_folders(dirs)
+    except FileNotFoundError:
+        if not (falsifications or searches):
+            raise
+        folders = []  # only searches: their sections and nothing else
     out = pathlib.Path(out) if out is not None else dirs[0] / "report.md"
     out.parent.mkdir(parents=True, exist_ok=True)
     rep = Writer(folders, out)
-    rep.falsifications = find_falsifications(dirs)  # clx falsify folders: a line per searched claim
-    rep.searches = find_searches(dirs)
+    rep.falsifications = falsifications  # clx falsify folders: a line per searched claim
+    rep.searches = searches  # clx search folders: R*(gain)
     return write_report(rep)
 
 
