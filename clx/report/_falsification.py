@@ -47,14 +47,17 @@ def is_replay(folder: pathlib.Path) -> bool:
     return (pathlib.Path(folder).parent / RESULT_FILE).exists()
 
 
+def folders_holding(dirs, name: str) -> list[pathlib.Path]:
+    """The folders in or under ``dirs`` that hold a file ``name`` (a folder itself, else those below it)."""
+    found = []
+    for d in map(pathlib.Path, dirs):
+        found += [d] if (d / name).exists() else [p.parent for p in sorted(d.rglob(name))]
+    return found
+
+
 def find_falsifications(dirs) -> list[tuple[pathlib.Path, dict]]:
     """The falsification folders in or under ``dirs`` and their records."""
-    found = []
-    for d in dirs:
-        d = pathlib.Path(d)
-        paths = [d / RESULT_FILE] if (d / RESULT_FILE).exists() else sorted(d.rglob(RESULT_FILE))
-        found += [(p.parent, json.loads(p.read_text())) for p in paths]
-    return found
+    return [(d, json.loads((d / RESULT_FILE).read_text())) for d in folders_holding(dirs, RESULT_FILE)]
 
 
 def falsification_section(rep, found) -> None:

@@ -19,7 +19,7 @@ import click
 
 from . import _sections as S
 from .._errors import ConfigError
-from ._falsification import falsification_section, find_falsifications
+from ._falsification import falsification_section, find_falsifications, folders_holding
 from ._inputs import MissingFactsError, load_folders
 from ._lyapunov_section import lyapunov_section
 from ._radius import RADIUS_PLOT, SEARCH_FILE, radius_section
@@ -61,10 +61,7 @@ def write_report(rep: Writer) -> pathlib.Path:
 
 def find_searches(dirs) -> list[pathlib.Path]:
     """The radius-search folders (``clx search``: a ``search.json``) in or under ``dirs``."""
-    found = []
-    for d in map(pathlib.Path, dirs):
-        found += [d] if (d / SEARCH_FILE).exists() else [p.parent for p in sorted(d.rglob(SEARCH_FILE))]
-    return found
+    return folders_holding(dirs, SEARCH_FILE)
 
 
 def report(dirs, out=None) -> pathlib.Path:

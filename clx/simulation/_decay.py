@@ -24,7 +24,7 @@ import jax.numpy as jnp
 
 from .. import _linalg as linalg
 from ._metrics import NOISE_FLOOR, fitted_rate
-from ._robustness_score import envelope_score
+from ._robustness_score import envelope_margins, envelope_score
 from .._types import Array, Float, Scalar
 
 TAIL_FRACTION = 0.2
@@ -128,8 +128,7 @@ def envelope_violation_time(ts: Float[Array, " T"], y: Float[Array, " T"], kappa
     every saved point, or ``rate``/``kappa`` is NaN: the theorem gives none). A non-finite ``y``
     counts as a violation."""
     ts, y = jnp.asarray(ts), jnp.asarray(y)
-    envelope = kappa * y[0] * jnp.exp(-rate * ts)
-    violated = (ts > 0) & ((y > envelope) | ~jnp.isfinite(y))
+    violated = envelope_margins(ts, y, kappa, rate) < 0  # the envelope's one home: its signed margin
     first = ts[jnp.argmax(violated)]
     defined = jnp.isfinite(kappa) & jnp.isfinite(rate) & jnp.isfinite(y[0])
     return jnp.where(defined & jnp.any(violated), first, jnp.nan)
