@@ -251,7 +251,7 @@ def search_problems(config: ExperimentConfig) -> list[tuple[str, str]]:
         problems.append(("sampling.shell", "required by search: the probes set |e(0)| on shells (give e0: any radius)"))
     elif config.sampling.shell.e0.is_grid:
         problems.append(("sampling.shell.e0", "must not be a grid with search: the search chooses the radii"))
-    axes = [path for path, _ in config.grid_axes()]
+    axes = [path for path, _ in config.grid_axes() if path != "sampling.shell.e0"]  # that one: its own message
     if len(axes) > 1:
         problems.append((axes[1], f"search sweeps one gain: the grid has {len(axes)} axes ({', '.join(axes)})"))
     if sc.criterion == "attracted" and config.success.attraction is None:
